@@ -1,0 +1,314 @@
+"""Long-term behaviour of a cell-mapping chain: attractors, domains of attraction, boundary regions.
+
+Method, all in O(N + E) except the absorption solve:
+
+1. Strongly connected components (SCCs) of the graph of ``P`` (``scipy.sparse.csgraph``).
+2. The condensation DAG (one node per SCC); closed SCCs (no edge leaving them) are the persistent
+   groups, i.e. attractors ``B_1..B_g`` (numbered by decreasing size). Every other cell is
+   transient.
+3. Domiciles: a bitset per SCC, OR-ed from its successors in reverse topological order of the DAG
+   (a numba loop), never a dense transitive closure. Transient cells with one domicile form the
+   domain of attraction ``B(j)``; with several, the boundary region ``B(i,j,...)``.
+4. Absorption probabilities ``X = (I - P_TT)^-1 P_TA`` and expected steps to absorption
+   ``(I - P_TT)^-1 1``. Transient cells are ordered topologically, which makes ``I - P_TT`` block
+   upper triangular; one sparse LU with the natural ordering and no off-diagonal pivoting then fills
+   in only inside SCC blocks, so the factorisation costs about as much as per-SCC solves in reverse
+   topological order, without a Python loop over SCCs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+import xarray as xr
+from numpy.typing import NDArray
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import splu
+
+from driftloc.cells import CellGrid
+
+KIND_EXCLUDED, KIND_ATTRACTOR, KIND_DOMAIN, KIND_BOUNDARY = 0, 1, 2, 3
+KIND_NAMES = {KIND_EXCLUDED: "excluded", KIND_ATTRACTOR: "attractor", KIND_DOMAIN: "domain", KIND_BOUNDARY: "boundary"}
+
+
+@dataclass(frozen=True)
+class TransientGroup:
+    """Transient cells sharing one domicile set. ``domiciles`` are 0-based attractor indices."""
+
+    domiciles: tuple[int, ...]
+    cells: int
+
+    @property
+    def label(self) -> str:
+        return "B(" + ",".join(str(d + 1) for d in self.domiciles) + ")"
+
+    @property
+    def kind(self) -> str:
+        return "domain" if len(self.domiciles) == 1 else "boundary"
+
+
+@dataclass(frozen=True, eq=False)
+class Groups:
+    """Result of :func:`analyze` for a chain with N cells and g attractors.
+
+    Attributes:
+        attractor: ``(N,)`` int32, attractor index of persistent cells, -1 for transient cells.
+        group: ``(N,)`` int32, index into ``transient_groups`` for transient cells, -1 otherwise.
+        attractor_sizes: ``(g,)`` int64 cells per attractor.
+        transient_groups: the domain and boundary groups, sorted by domicile set.
+        domiciles: ``(N, words)`` uint64 bitsets (bit a of word a//64 = attractor a reachable).
+        absorption: ``(N, g)`` float64 probability of ending in each attractor (rows sum to 1;
+            one-hot for persistent cells). ``None`` if not computed.
+        time_to_absorption: ``(N,)`` float64 expected steps before reaching an attractor
+            (0 for persistent cells). ``None`` if not computed.
+        n_scc: number of strongly connected components.
+    """
+
+    attractor: NDArray[np.int32]
+    group: NDArray[np.int32]
+    attractor_sizes: NDArray[np.int64]
+    transient_groups: tuple[TransientGroup, ...]
+    domiciles: NDArray[np.uint64]
+    absorption: NDArray[np.float64] | None
+    time_to_absorption: NDArray[np.float64] | None
+    n_scc: int
+
+    @property
+    def n_attractors(self) -> int:
+        return int(self.attractor_sizes.size)
+
+    @cached_property
+    def kind(self) -> NDArray[np.int8]:
+        """``(N,)`` int8: 1 attractor, 2 domain of attraction, 3 boundary region."""
+        k = np.full(self.attractor.size, KIND_ATTRACTOR, dtype=np.int8)
+        multi = np.array([len(g.domiciles) > 1 for g in self.transient_groups], dtype=bool)
+        t = self.group >= 0
+        k[t] = np.where(multi[self.group[t]], KIND_BOUNDARY, KIND_DOMAIN) if multi.size else KIND_DOMAIN
+        return k
+
+    def label_of(self, cell: int) -> str:
+        """Region label of a cell: ``B_i`` (attractor), ``B(j)`` (domain) or ``B(i,j)`` (boundary)."""
+        a = int(self.attractor[cell])
+        if a >= 0:
+            return f"B_{a + 1}"
+        return self.transient_groups[int(self.group[cell])].label
+
+    def kind_of(self, cell: int) -> str:
+        return KIND_NAMES[int(self.kind[cell])]
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready summary: ``attractors`` (each with ``cells``) and ``transient_groups`` (each
+        with ``domiciles`` as 1-based attractor numbers and ``cells``)."""
+        return {
+            "n_cells": int(self.attractor.size),
+            "n_scc": self.n_scc,
+            "attractors": [
+                {"index": i + 1, "label": f"B_{i + 1}", "cells": int(s)} for i, s in enumerate(self.attractor_sizes)
+            ],
+            "transient_groups": [
+                {"label": g.label, "kind": g.kind, "domiciles": [d + 1 for d in g.domiciles], "cells": g.cells}
+                for g in self.transient_groups
+            ],
+            "transient_cells": int((self.attractor < 0).sum()),
+        }
+
+
+@numba.njit(cache=True)
+def _topological_order(n: int, indptr: NDArray[np.int64], indices: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Kahn's algorithm on a DAG in CSR form; sources first."""
+    indeg = np.zeros(n, dtype=np.int64)
+    for e in range(indices.size):
+        indeg[indices[e]] += 1
+    order = np.empty(n, dtype=np.int64)
+    head = 0
+    tail = 0
+    for i in range(n):
+        if indeg[i] == 0:
+            order[tail] = i
+            tail += 1
+    while head < tail:
+        s = order[head]
+        head += 1
+        for e in range(indptr[s], indptr[s + 1]):
+            t = indices[e]
+            indeg[t] -= 1
+            if indeg[t] == 0:
+                order[tail] = t
+                tail += 1
+    return order[:tail]
+
+
+@numba.njit(cache=True)
+def _propagate_bits(
+    order: NDArray[np.int64], indptr: NDArray[np.int64], indices: NDArray[np.int64],
+    own_bit: NDArray[np.int64], words: int,
+) -> NDArray[np.uint64]:
+    """Domicile bitsets per DAG node, OR-ed from successors in reverse topological order."""
+    n = order.size
+    bits = np.zeros((n, words), dtype=np.uint64)
+    for p in range(n - 1, -1, -1):
+        s = order[p]
+        b = own_bit[s]
+        if b >= 0:
+            bits[s, b // 64] |= np.uint64(1) << np.uint64(b % 64)
+        for e in range(indptr[s], indptr[s + 1]):
+            t = indices[e]
+            for w in range(words):
+                bits[s, w] |= bits[t, w]
+    return bits
+
+
+def condensation(P: sp.csr_matrix) -> tuple[int, NDArray[np.int64], sp.csr_matrix]:
+    """SCC labels of P's graph and the condensation DAG as a boolean CSR (no self loops)."""
+    n_scc, labels = connected_components(P, directed=True, connection="strong")
+    labels = labels.astype(np.int64)
+    coo = P.tocoo()
+    a = labels[coo.row]
+    b = labels[coo.col]
+    cross = a != b
+    dag = sp.csr_matrix(
+        (np.ones(int(cross.sum()), dtype=np.int8), (a[cross], b[cross])), shape=(n_scc, n_scc)
+    )
+    dag.sum_duplicates()
+    return n_scc, labels, dag
+
+
+def analyze(P: sp.csr_matrix, absorption: bool = True) -> Groups:
+    """Classify the cells of a Markov chain with ``(N, N)`` CSR transition matrix ``P``.
+
+    Args:
+        P: row-stochastic sparse matrix (only its nonzero pattern matters for the classes).
+        absorption: also compute absorption probabilities and expected time to absorption.
+    """
+    P = sp.csr_matrix(P)
+    n = P.shape[0]
+    n_scc, labels, dag = condensation(P)
+    closed = np.diff(dag.indptr) == 0
+    closed_ids = np.flatnonzero(closed)
+    sizes = np.bincount(labels, minlength=n_scc)
+    # number attractors by decreasing size, ties by first cell
+    first_cell = np.full(n_scc, n, dtype=np.int64)
+    np.minimum.at(first_cell, labels, np.arange(n, dtype=np.int64))
+    ordr = np.lexsort((first_cell[closed_ids], -sizes[closed_ids]))
+    closed_ids = closed_ids[ordr]
+    g = closed_ids.size
+    own_bit = np.full(n_scc, -1, dtype=np.int64)
+    own_bit[closed_ids] = np.arange(g, dtype=np.int64)
+    words = max(1, (g + 63) // 64)
+    order = _topological_order(n_scc, dag.indptr.astype(np.int64), dag.indices.astype(np.int64))
+    if order.size != n_scc:
+        raise RuntimeError("condensation graph has a cycle; SCC labelling is inconsistent")
+    bits_scc = _propagate_bits(order, dag.indptr.astype(np.int64), dag.indices.astype(np.int64), own_bit, words)
+    attractor = own_bit[labels].astype(np.int32)
+    domiciles = bits_scc[labels]
+
+    transient = attractor < 0
+    group = np.full(n, -1, dtype=np.int32)
+    tgroups: list[TransientGroup] = []
+    if transient.any():
+        uniq, inv, counts = np.unique(domiciles[transient], axis=0, return_inverse=True, return_counts=True)
+        doms = [tuple(_bits_to_list(row)) for row in uniq]
+        # order: single-domicile groups first, then by domicile tuple
+        key = sorted(range(len(doms)), key=lambda i: (len(doms[i]), doms[i]))
+        remap = np.empty(len(doms), dtype=np.int32)
+        remap[key] = np.arange(len(doms), dtype=np.int32)
+        group[transient] = remap[inv.ravel()]
+        tgroups = [TransientGroup(domiciles=doms[i], cells=int(counts[i])) for i in key]
+
+    absorb = tta = None
+    if absorption:
+        absorb, tta = absorption_probabilities(P, attractor, g, labels, order)
+    return Groups(
+        attractor=attractor,
+        group=group,
+        attractor_sizes=sizes[closed_ids].astype(np.int64),
+        transient_groups=tuple(tgroups),
+        domiciles=domiciles,
+        absorption=absorb,
+        time_to_absorption=tta,
+        n_scc=int(n_scc),
+    )
+
+
+def _bits_to_list(row: NDArray[np.uint64]) -> list[int]:
+    out = []
+    for w, word in enumerate(row):
+        word = int(word)
+        while word:
+            low = word & -word
+            out.append(w * 64 + low.bit_length() - 1)
+            word ^= low
+    return out
+
+
+def absorption_probabilities(
+    P: sp.csr_matrix,
+    attractor: NDArray[np.int32],
+    g: int,
+    labels: NDArray[np.int64] | None = None,
+    order: NDArray[np.int64] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Probability ``(N, g)`` that a cell ends in each attractor, and expected steps ``(N,)`` to
+    absorption. Persistent cells are one-hot with time 0.
+
+    ``labels``/``order`` (SCC labels and a topological order of the condensation DAG) let the
+    solve order transient cells topologically; they are recomputed when absent.
+    """
+    n = P.shape[0]
+    X = np.zeros((n, g), dtype=np.float64)
+    pers = np.flatnonzero(attractor >= 0)
+    X[pers, attractor[pers]] = 1.0
+    tta = np.zeros(n, dtype=np.float64)
+    trans = np.flatnonzero(attractor < 0)
+    if trans.size == 0 or g == 0:
+        return X, tta
+    if labels is None or order is None:
+        n_scc, labels, dag = condensation(P)
+        order = _topological_order(n_scc, dag.indptr.astype(np.int64), dag.indices.astype(np.int64))
+    rank = np.empty(order.size, dtype=np.int64)
+    rank[order] = np.arange(order.size, dtype=np.int64)
+    trans = trans[np.argsort(rank[labels[trans]], kind="stable")]
+    Ptt = P[trans][:, trans]
+    Pta = P[trans][:, pers]
+    A = (sp.identity(trans.size, format="csc") - Ptt).tocsc()
+    lu = splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": False})
+    B = np.zeros((trans.size, g + 1), dtype=np.float64)
+    B[:, :g] = (Pta @ sp.csr_matrix((np.ones(pers.size), (np.arange(pers.size), attractor[pers])), shape=(pers.size, g))).toarray()
+    B[:, g] = 1.0
+    sol = lu.solve(B)
+    xs = np.clip(sol[:, :g], 0.0, 1.0)
+    xs /= np.maximum(xs.sum(axis=1, keepdims=True), 1e-300)
+    X[trans] = xs
+    tta[trans] = sol[:, g]
+    return X, tta
+
+
+def _scatter_words(grid: CellGrid, words: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    out = np.zeros((words.shape[1], grid.shape[0] * grid.shape[1]), dtype=np.uint64)
+    out[:, grid.index] = words.T
+    return out.reshape(words.shape[1], *grid.shape)
+
+
+def groups_dataset(grid: CellGrid, groups: Groups) -> xr.Dataset:
+    """The analysis on the ``(eta, xi)`` grid as an xarray Dataset.
+
+    Variables: ``kind`` (0 excluded, 1 attractor, 2 domain, 3 boundary), ``attractor`` (index or
+    -1), ``group`` (transient group index or -1), ``domiciles`` (bitmask words), ``absorption``
+    (attractor, eta, xi) and ``time_to_absorption`` (steps).
+    """
+    dims = ("eta", "xi")
+    data = {
+        "kind": (dims, grid.to_grid(groups.kind, fill=KIND_EXCLUDED).astype(np.int8),
+                 {"flag_values": [0, 1, 2, 3], "flag_meanings": "excluded attractor domain boundary"}),
+        "attractor": (dims, grid.to_grid(groups.attractor, fill=-1).astype(np.int32)),
+        "group": (dims, grid.to_grid(groups.group, fill=-1).astype(np.int32)),
+        "domiciles": (("word", *dims), _scatter_words(grid, groups.domiciles)),
+    }
+    if groups.absorption is not None:
+        data["absorption"] = (("attractor_index", *dims), np.stack([grid.to_grid(groups.absorption[:, a]) for a in range(groups.n_attractors)]) if groups.n_attractors else np.zeros((0, *grid.shape)))
+        data["time_to_absorption"] = (dims, grid.to_grid(groups.time_to_absorption), {"units": "steps"})
+    return xr.Dataset(data, attrs={"n_attractors": groups.n_attractors, "transient_groups": ";".join(g.label for g in groups.transient_groups)})

@@ -1,0 +1,44 @@
+"""Domain exceptions of the science core.
+
+Every error a user can cause with bad input is a subclass of :class:`DriftlocError` (itself a
+``ValueError``), raised where the problem is found and naming it. The service maps these classes to
+HTTP problem details in one place; the CLI prints their message.
+"""
+
+from __future__ import annotations
+
+
+class DriftlocError(ValueError):
+    """Base class of all input and model errors raised by driftloc."""
+
+
+class RomsError(DriftlocError):
+    """A ROMS/NetCDF file is missing something or is malformed.
+
+    The message always names the file and what is missing or wrong.
+    """
+
+    def __init__(self, path: object, problem: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class ModelError(DriftlocError):
+    """A model artifact is corrupt, tampered with, incompatible or not found."""
+
+
+class LogError(DriftlocError):
+    """A compass log is invalid for the model it is applied to (e.g. start on land)."""
+
+
+class ImpossibleLogError(DriftlocError):
+    """A compass log has zero probability under the model.
+
+    ``step`` is the 0-based index of the first compass reading after which no state remains
+    possible.
+    """
+
+    def __init__(self, step: int, message: str) -> None:
+        self.step = step
+        super().__init__(message)
