@@ -1,0 +1,301 @@
+"""Model artifacts: a built chain plus its analysis, saved to and loaded from one directory.
+
+Layout of a model directory (format version :data:`FORMAT_VERSION`)::
+
+    model.json     metadata (ModelMeta), the analysis summary and the sha256 of every other file
+    cells.nc       per-cell geometry, velocities and analysis (NetCDF via xarray), grid shape
+    P_000.npz ...  one scipy.sparse CSR transition matrix per record
+
+``save_model`` writes into a temporary sibling directory and renames it into place, so a reader
+never sees a half-written artifact; an existing model at the target is replaced only once the new
+one is complete. ``load_model`` verifies the format version and every file's checksum and raises
+:class:`~driftloc.errors.ModelError` on any mismatch (corrupt, tampered or incompatible).
+The model's ``checksum`` is the sha256 of ``model.json``, which pins every other file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import uuid
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import xarray as xr
+
+from driftloc.analysis import Groups, TransientGroup, analyze
+from driftloc.cellmap import Chain
+from driftloc.cells import CellGrid
+from driftloc.errors import ModelError
+from driftloc.geo import LocalProjection
+
+FORMAT_VERSION = 1
+META_FILE = "model.json"
+CELLS_FILE = "cells.nc"
+
+
+def _iso(t: np.datetime64) -> str | None:
+    if np.isnat(t):
+        return None
+    return str(np.datetime_as_string(np.datetime64(t, "s"))) + "Z"
+
+
+@dataclass(frozen=True)
+class ModelMeta:
+    """What a model is: where, which depth, when, and how it was built.
+
+    ``bbox`` is ``(lon_min, lat_min, lon_max, lat_max)`` in degrees of the water cells, padded by
+    half a cell; ``valid_from``/``valid_to`` ISO-8601 UTC strings (``None`` = unbounded);
+    ``dt`` in seconds, ``depth`` in metres (positive down).
+    """
+
+    name: str
+    depth: float
+    dt: float
+    r: float
+    rule: str
+    boundary: str
+    samples: int
+    littoral: int
+    bbox: tuple[float, float, float, float]
+    valid_from: str | None
+    valid_to: str | None
+    record_times: tuple[str | None, ...]
+    source: str
+    source_sha256: str | None
+    n_cells: int
+    grid_shape: tuple[int, int]
+    time_varying: bool
+    created: str
+    format_version: int = FORMAT_VERSION
+    model_id: str = field(default_factory=lambda: uuid.uuid4().hex)
+
+    def covers(self, lon: float, lat: float) -> bool:
+        """Whether (lon, lat) in degrees lies in the model's bounding box."""
+        lo0, la0, lo1, la1 = self.bbox
+        return lo0 <= lon <= lo1 and la0 <= lat <= la1
+
+    def valid_at(self, t: datetime) -> bool:
+        """Whether time ``t`` (aware or UTC-naive) lies in the model's valid window."""
+        ts = t.astimezone(timezone.utc).replace(tzinfo=None) if t.tzinfo else t
+        if self.valid_from and ts < datetime.fromisoformat(self.valid_from.rstrip("Z")):
+            return False
+        if self.valid_to and ts > datetime.fromisoformat(self.valid_to.rstrip("Z")):
+            return False
+        return True
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """A loaded model: the chain, its analysis and metadata; ``path`` and ``checksum`` once saved."""
+
+    chain: Chain
+    groups: Groups
+    meta: ModelMeta
+    path: Path | None = None
+    checksum: str | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready description: metadata plus the attractor / transient-group summary."""
+        return {"meta": asdict(self.meta), "checksum": self.checksum, **self.groups.summary()}
+
+
+def make_model(
+    chain: Chain,
+    *,
+    name: str = "model",
+    source: str = "",
+    source_sha256: str | None = None,
+    littoral: int = 1,
+    validity_s: float = 86400.0,
+    groups: Groups | None = None,
+) -> Model:
+    """Analyse ``chain`` (unless ``groups`` is given) and attach metadata.
+
+    The valid window runs from the first record time to the last record time plus
+    ``validity_s`` seconds (the frozen-field assumption: a forecast's currents stand for the next
+    ``validity_s`` seconds); it is unbounded when the records carry no time.
+    """
+    groups = groups if groups is not None else analyze(chain.P[0])
+    g = chain.grid
+    half_lon = float(np.nanmedian(g.dx)) / (111_320.0 * max(np.cos(np.deg2rad(np.mean(g.lat))), 1e-6)) / 2
+    half_lat = float(np.nanmedian(g.dy)) / 111_320.0 / 2
+    bbox = (
+        float(g.lon.min() - half_lon), float(g.lat.min() - half_lat),
+        float(g.lon.max() + half_lon), float(g.lat.max() + half_lat),
+    )
+    times = chain.times
+    finite = times[~np.isnat(times)]
+    valid_from = _iso(finite.min()) if finite.size else None
+    valid_to = _iso(finite.max() + np.timedelta64(int(validity_s), "s")) if finite.size else None
+    meta = ModelMeta(
+        name=name, depth=chain.depth, dt=chain.dt, r=chain.r, rule=chain.rule,
+        boundary=chain.boundary, samples=chain.samples, littoral=littoral, bbox=bbox,
+        valid_from=valid_from, valid_to=valid_to,
+        record_times=tuple(_iso(t) for t in times), source=source, source_sha256=source_sha256,
+        n_cells=chain.n, grid_shape=(int(g.shape[0]), int(g.shape[1])),
+        time_varying=chain.time_varying,
+        created=datetime.now(timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
+    )
+    return Model(chain=chain, groups=groups, meta=meta)
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _cells_dataset(model: Model) -> xr.Dataset:
+    ch, g, gr = model.chain, model.chain.grid, model.groups
+    ds = xr.Dataset(
+        {
+            "index": ("cell", g.index),
+            "lon": ("cell", g.lon, {"units": "degrees_east"}),
+            "lat": ("cell", g.lat, {"units": "degrees_north"}),
+            "x": ("cell", g.x, {"units": "m"}),
+            "y": ("cell", g.y, {"units": "m"}),
+            "dx": ("cell", g.dx, {"units": "m"}),
+            "dy": ("cell", g.dy, {"units": "m"}),
+            "u": (("record", "cell"), ch.u, {"units": "m s-1"}),
+            "v": (("record", "cell"), ch.v, {"units": "m s-1"}),
+            "record_time": ("record", ch.times.astype("datetime64[ns]")),
+            "attractor": ("cell", gr.attractor),
+            "group": ("cell", gr.group),
+            "domiciles": (("cell", "word"), gr.domiciles),
+            "attractor_sizes": ("attractor_index", gr.attractor_sizes),
+        },
+        attrs={
+            "ny": g.shape[0], "nx": g.shape[1],
+            "proj_lon0": g.projection.lon0, "proj_lat0": g.projection.lat0,
+            "n_scc": gr.n_scc,
+        },
+    )
+    if gr.absorption is not None and gr.time_to_absorption is not None:
+        ds["absorption"] = (("cell", "attractor_index"), gr.absorption)
+        ds["time_to_absorption"] = ("cell", gr.time_to_absorption, {"units": "steps"})
+    return ds
+
+
+def save_model(model: Model, out_dir: str | os.PathLike[str]) -> Model:
+    """Write ``model`` to directory ``out_dir`` atomically; returns it with ``path``/``checksum``."""
+    out = Path(out_dir).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        tmp.chmod(0o755)
+        files: dict[str, str] = {}
+        _cells_dataset(model).to_netcdf(tmp / CELLS_FILE, engine="netcdf4")
+        files[CELLS_FILE] = sha256_file(tmp / CELLS_FILE)
+        for k, P in enumerate(model.chain.P):
+            name = f"P_{k:03d}.npz"
+            sp.save_npz(tmp / name, sp.csr_matrix(P), compressed=True)
+            files[name] = sha256_file(tmp / name)
+        doc = {
+            "format_version": FORMAT_VERSION,
+            "meta": asdict(model.meta),
+            "transient_groups": [
+                {"domiciles": list(t.domiciles), "cells": t.cells} for t in model.groups.transient_groups
+            ],
+            "summary": model.groups.summary(),
+            "files": files,
+        }
+        (tmp / META_FILE).write_text(json.dumps(doc, indent=2, sort_keys=True))
+        checksum = sha256_file(tmp / META_FILE)
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return Model(chain=model.chain, groups=model.groups, meta=model.meta, path=out, checksum=checksum)
+
+
+def read_meta(path: str | os.PathLike[str]) -> tuple[ModelMeta, dict[str, Any], str]:
+    """Metadata, the raw ``model.json`` document and its checksum, without loading matrices."""
+    p = Path(path)
+    mf = p / META_FILE
+    if not mf.is_file():
+        raise ModelError(f"{p}: not a driftloc model directory (no {META_FILE})")
+    try:
+        raw = mf.read_bytes()
+        doc = json.loads(raw)
+    except (OSError, ValueError) as exc:
+        raise ModelError(f"{mf}: unreadable model metadata ({exc})") from exc
+    version = doc.get("format_version") if isinstance(doc, dict) else None
+    if version != FORMAT_VERSION:
+        raise ModelError(f"{p}: model format version {version!r} is not supported (this driftloc reads version {FORMAT_VERSION})")
+    try:
+        m = dict(doc["meta"])
+        m["bbox"] = tuple(m["bbox"])
+        m["grid_shape"] = tuple(m["grid_shape"])
+        m["record_times"] = tuple(m["record_times"])
+        meta = ModelMeta(**m)
+    except (KeyError, TypeError) as exc:
+        raise ModelError(f"{mf}: malformed model metadata ({exc})") from exc
+    return meta, doc, hashlib.sha256(raw).hexdigest()
+
+
+def load_model(path: str | os.PathLike[str], expected_checksum: str | None = None) -> Model:
+    """Load and verify a model directory.
+
+    Raises:
+        ModelError: missing files, checksum mismatch (corrupt or tampered), wrong format
+            version, or ``expected_checksum`` (e.g. from a registry) differing from the artifact.
+    """
+    p = Path(path)
+    meta, doc, checksum = read_meta(p)
+    if expected_checksum is not None and checksum != expected_checksum:
+        raise ModelError(f"{p}: checksum {checksum[:12]}... differs from the registered {expected_checksum[:12]}...: the artifact was changed")
+    files = doc.get("files", {})
+    for name, digest in files.items():
+        f = p / name
+        if not f.is_file():
+            raise ModelError(f"{p}: missing file {name}")
+        if sha256_file(f) != digest:
+            raise ModelError(f"{p}: checksum mismatch for {name}: the file is corrupt or was modified")
+    try:
+        with xr.open_dataset(p / CELLS_FILE, engine="netcdf4") as ds:
+            ds = ds.load()
+        mats = tuple(sp.load_npz(p / f"P_{k:03d}.npz").tocsr() for k in range(len(meta.record_times)))
+    except Exception as exc:  # checksums matched, so this is an incompatible writer
+        raise ModelError(f"{p}: cannot read model data ({type(exc).__name__}: {exc})") from exc
+    proj = LocalProjection(float(ds.attrs["proj_lon0"]), float(ds.attrs["proj_lat0"]))
+    grid = CellGrid(
+        shape=(int(ds.attrs["ny"]), int(ds.attrs["nx"])),
+        index=ds["index"].values.astype(np.int64),
+        lon=ds["lon"].values, lat=ds["lat"].values, x=ds["x"].values, y=ds["y"].values,
+        dx=ds["dx"].values, dy=ds["dy"].values, projection=proj,
+    )
+    chain = Chain(
+        grid=grid, P=mats, u=ds["u"].values, v=ds["v"].values,
+        times=ds["record_time"].values.astype("datetime64[s]"), dt=meta.dt, r=meta.r,
+        rule=meta.rule, boundary=meta.boundary, samples=meta.samples, depth=meta.depth,
+    )
+    groups = Groups(
+        attractor=ds["attractor"].values.astype(np.int32),
+        group=ds["group"].values.astype(np.int32),
+        attractor_sizes=ds["attractor_sizes"].values.astype(np.int64),
+        transient_groups=tuple(
+            TransientGroup(domiciles=tuple(int(d) for d in t["domiciles"]), cells=int(t["cells"]))
+            for t in doc.get("transient_groups", [])
+        ),
+        domiciles=ds["domiciles"].values.astype(np.uint64),
+        absorption=ds["absorption"].values if "absorption" in ds else None,
+        time_to_absorption=ds["time_to_absorption"].values if "time_to_absorption" in ds else None,
+        n_scc=int(ds.attrs["n_scc"]),
+    )
+    return Model(chain=chain, groups=groups, meta=meta, path=p.resolve(), checksum=checksum)
