@@ -1,0 +1,196 @@
+"""The compass log: the one input format the CLI, the HTTP service and the zenoh gateway accept.
+
+.. code-block:: json
+
+    {"log_id": "dive-0017", "depth_m": 10, "start_time": "2011-07-03T06:00:00Z",
+     "interval_s": 3600, "start": {"lat": 33.61, "lon": -118.02},
+     "end": {"lat": 33.55, "lon": -117.91}, "compass": ["NE", "NE", "E", "idle", "SE"]}
+
+``compass[t]`` is the direction of the drifter's move during interval ``t`` (from
+``start_time + t * interval_s`` to ``start_time + (t + 1) * interval_s``): one of the 8 sectors
+``N NE E SE S SW W NW`` or ``idle``. A log of T readings describes T + 1 positions; ``start`` is
+the GPS fix at the first, the optional ``end`` the fix at the last.
+
+Validation (pydantic v2) rejects, with a message naming the field: unknown symbols (with their
+index), an empty or too long compass (more than :data:`MAX_STEPS` readings, or the ``max_steps``
+given in the validation context), latitudes/longitudes out of range, NaN or infinite numbers, a
+non-positive interval, a negative depth, unknown fields, and a ``log_id`` that is empty, longer
+than 128 characters or not made of ``A-Z a-z 0-9 . _ -`` (starting with a letter or digit). A
+``start_time`` without a time zone is taken as UTC; all times are converted to UTC. The compass
+may also be one whitespace-separated string (``"NE NE E idle SE"``); symbols are
+case-insensitive and stored in canonical spelling.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+)
+
+from driftloc.compass import SYMBOLS, parse_compass
+from driftloc.errors import LogError
+
+#: default maximum number of compass readings in one log (callers may pass another limit)
+MAX_STEPS = 100_000
+LOG_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]*$"
+LOG_ID_MAX_LENGTH = 128
+
+
+class GeoPoint(BaseModel):
+    """A GPS fix in degrees (WGS 84): latitude in [-90, 90], longitude in [-180, 180]."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    lat: Annotated[float, Field(ge=-90.0, le=90.0, description="latitude, degrees north")]
+    lon: Annotated[float, Field(ge=-180.0, le=180.0, description="longitude, degrees east")]
+
+
+class CompassLog(BaseModel):
+    """A drifter's compass log (see the module docstring for the format and the rules).
+
+    Attributes:
+        log_id: identifier, 1-128 characters of ``A-Z a-z 0-9 . _ -``.
+        depth_m: depth of the drift in metres, positive down (>= 0).
+        start_time: UTC time of the start fix (aware ``datetime``).
+        interval_s: seconds between readings (> 0).
+        start: GPS fix at the first position.
+        end: optional GPS fix at the last position.
+        compass: the T readings as canonical symbol strings.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    log_id: Annotated[
+        str,
+        Field(min_length=1, max_length=LOG_ID_MAX_LENGTH, pattern=LOG_ID_PATTERN,
+              description="log identifier: letters, digits, '.', '_' and '-'"),
+    ]
+    depth_m: Annotated[float, Field(ge=0.0, description="drift depth in metres, positive down")]
+    start_time: Annotated[datetime, Field(description="time of the start fix; naive means UTC")]
+    interval_s: Annotated[float, Field(gt=0.0, description="seconds between compass readings")]
+    start: GeoPoint
+    end: GeoPoint | None = None
+    compass: Annotated[
+        tuple[str, ...],
+        Field(description="direction of the move during each interval: one of "
+              + ", ".join(SYMBOLS)),
+    ]
+
+    @field_validator("start_time")
+    @classmethod
+    def _utc(cls, value: datetime) -> datetime:
+        if value.tzinfo is None or value.tzinfo.utcoffset(value) is None:
+            return value.replace(tzinfo=UTC)
+        return value.astimezone(UTC)
+
+    @field_validator("compass", mode="before")
+    @classmethod
+    def _parse_compass(cls, value: Any, info: ValidationInfo) -> tuple[str, ...]:
+        if isinstance(value, str):
+            items: list[Any] = value.split()
+        elif isinstance(value, list | tuple):
+            items = list(value)
+        else:
+            raise ValueError(
+                f"compass must be a list of symbols or one whitespace-separated string, "
+                f"got {type(value).__name__}"
+            )
+        if not items:
+            raise ValueError("compass log is empty: at least one reading is required")
+        limit = _max_steps(info)
+        if len(items) > limit:
+            raise ValueError(f"compass has {len(items)} readings, more than the maximum of {limit}")
+        codes = parse_compass(items)  # LogError (a ValueError) naming the bad index
+        return tuple(SYMBOLS[c] for c in codes)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of readings T."""
+        return len(self.compass)
+
+    @property
+    def observations(self) -> NDArray[np.int8]:
+        """``(T,)`` int8 symbol indices 0..8 of the readings (8 = idle)."""
+        return parse_compass(self.compass)
+
+    @property
+    def times(self) -> NDArray[np.datetime64]:
+        """``(T + 1,)`` datetime64[ms] (UTC, naive) of the positions: ``start + k * interval``,
+        ``k = 0..T``; fractional seconds of the interval are kept to the millisecond."""
+        t0 = np.datetime64(self.start_time.astimezone(UTC).replace(tzinfo=None), "ms")
+        k = np.arange(self.n_steps + 1, dtype=np.float64)
+        offs = np.round(k * self.interval_s * 1000.0).astype(np.int64)
+        return t0 + offs.astype("timedelta64[ms]")
+
+
+def _max_steps(info: ValidationInfo) -> int:
+    ctx = info.context if isinstance(info.context, dict) else {}
+    limit = ctx.get("max_steps", MAX_STEPS)
+    if not isinstance(limit, int) or limit < 1:
+        raise ValueError(f"max_steps in the validation context must be an int >= 1, not {limit!r}")
+    return limit
+
+
+def format_errors(exc: ValidationError) -> str:
+    """One line per validation problem: ``field.path: message``."""
+    lines = []
+    for err in exc.errors(include_url=False):
+        loc = ".".join(str(p) for p in err.get("loc", ())) or "log"
+        msg = str(err.get("msg", "invalid"))
+        msg = msg.removeprefix("Value error, ")
+        lines.append(f"{loc}: {msg}")
+    return "; ".join(lines)
+
+
+def parse_log(data: Any, *, max_steps: int = MAX_STEPS, source: str | None = None) -> CompassLog:
+    """Validate a decoded JSON object (or a ``CompassLog``) into a :class:`CompassLog`.
+
+    Raises :class:`~driftloc.errors.LogError` with every problem on one line (prefixed by
+    ``source`` when given) instead of pydantic's ``ValidationError``.
+    """
+    if isinstance(data, CompassLog):
+        if data.n_steps > max_steps:
+            raise LogError(_prefix(source, f"compass has {data.n_steps} readings, more than the "
+                                           f"maximum of {max_steps}"))
+        return data
+    try:
+        return CompassLog.model_validate(data, context={"max_steps": max_steps})
+    except ValidationError as exc:
+        raise LogError(_prefix(source, f"invalid compass log: {format_errors(exc)}")) from exc
+
+
+def parse_log_json(text: str | bytes, *, max_steps: int = MAX_STEPS, source: str | None = None
+                   ) -> CompassLog:
+    """Parse JSON text into a :class:`CompassLog` (:class:`LogError` on bad JSON or content)."""
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise LogError(_prefix(source, f"not valid JSON: {exc}")) from exc
+    return parse_log(data, max_steps=max_steps, source=source)
+
+
+def load_log(path: str | os.PathLike[str], *, max_steps: int = MAX_STEPS) -> CompassLog:
+    """Read a compass log from a JSON file; every error is a :class:`LogError` naming the file."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise LogError(f"{p}: cannot read compass log ({exc.strerror or exc})") from exc
+    return parse_log_json(raw, max_steps=max_steps, source=str(p))
+
+
+def _prefix(source: str | None, message: str) -> str:
+    return f"{source}: {message}" if source else message
