@@ -9,11 +9,8 @@ Method, all in O(N + E) except the absorption solve:
 3. Domiciles: a bitset per SCC, OR-ed from its successors in reverse topological order of the DAG
    (a numba loop), never a dense transitive closure. Transient cells with one domicile form the
    domain of attraction ``B(j)``; with several, the boundary region ``B(i,j,...)``.
-4. Absorption probabilities ``X = (I - P_TT)^-1 P_TA`` and expected steps to absorption
-   ``(I - P_TT)^-1 1``. Transient cells are ordered topologically, which makes ``I - P_TT`` block
-   upper triangular; one sparse LU with the natural ordering and no off-diagonal pivoting then fills
-   in only inside SCC blocks, so the factorisation costs about as much as per-SCC solves in reverse
-   topological order, without a Python loop over SCCs.
+4. Absorption probabilities and expected time to absorption, solved SCC by SCC in reverse
+   topological order with the domicile sets as sparsity pattern (see ``driftloc.absorption``).
 """
 
 from __future__ import annotations
@@ -27,8 +24,8 @@ import scipy.sparse as sp
 import xarray as xr
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import splu
 
+from driftloc.absorption import absorption_probabilities
 from driftloc.cells import CellGrid
 
 KIND_EXCLUDED, KIND_ATTRACTOR, KIND_DOMAIN, KIND_BOUNDARY = 0, 1, 2, 3
@@ -61,8 +58,8 @@ class Groups:
         attractor_sizes: ``(g,)`` int64 cells per attractor.
         transient_groups: the domain and boundary groups, sorted by domicile set.
         domiciles: ``(N, words)`` uint64 bitsets (bit a of word a//64 = attractor a reachable).
-        absorption: ``(N, g)`` float64 probability of ending in each attractor (rows sum to 1;
-            one-hot for persistent cells). ``None`` if not computed.
+        absorption: ``(N, g)`` CSR float64 probability of ending in each attractor (rows sum
+            to 1; one-hot for persistent cells; pattern = domiciles). ``None`` if not computed.
         time_to_absorption: ``(N,)`` float64 expected steps before reaching an attractor
             (0 for persistent cells). ``None`` if not computed.
         n_scc: number of strongly connected components.
@@ -73,7 +70,7 @@ class Groups:
     attractor_sizes: NDArray[np.int64]
     transient_groups: tuple[TransientGroup, ...]
     domiciles: NDArray[np.uint64]
-    absorption: NDArray[np.float64] | None
+    absorption: sp.csr_matrix | None
     time_to_absorption: NDArray[np.float64] | None
     n_scc: int
 
@@ -221,7 +218,7 @@ def analyze(P: sp.csr_matrix, absorption: bool = True) -> Groups:
 
     absorb = tta = None
     if absorption:
-        absorb, tta = absorption_probabilities(P, attractor, g, labels, order)
+        absorb, tta = absorption_probabilities(P, attractor, domiciles, g, labels, order)
     return Groups(
         attractor=attractor,
         group=group,
@@ -245,60 +242,19 @@ def _bits_to_list(row: NDArray[np.uint64]) -> list[int]:
     return out
 
 
-def absorption_probabilities(
-    P: sp.csr_matrix,
-    attractor: NDArray[np.int32],
-    g: int,
-    labels: NDArray[np.int64] | None = None,
-    order: NDArray[np.int64] | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Probability ``(N, g)`` that a cell ends in each attractor, and expected steps ``(N,)`` to
-    absorption. Persistent cells are one-hot with time 0.
-
-    ``labels``/``order`` (SCC labels and a topological order of the condensation DAG) let the
-    solve order transient cells topologically; they are recomputed when absent.
-    """
-    n = P.shape[0]
-    X = np.zeros((n, g), dtype=np.float64)
-    pers = np.flatnonzero(attractor >= 0)
-    X[pers, attractor[pers]] = 1.0
-    tta = np.zeros(n, dtype=np.float64)
-    trans = np.flatnonzero(attractor < 0)
-    if trans.size == 0 or g == 0:
-        return X, tta
-    if labels is None or order is None:
-        n_scc, labels, dag = condensation(P)
-        order = _topological_order(n_scc, dag.indptr.astype(np.int64), dag.indices.astype(np.int64))
-    rank = np.empty(order.size, dtype=np.int64)
-    rank[order] = np.arange(order.size, dtype=np.int64)
-    trans = trans[np.argsort(rank[labels[trans]], kind="stable")]
-    Ptt = P[trans][:, trans]
-    Pta = P[trans][:, pers]
-    A = (sp.identity(trans.size, format="csc") - Ptt).tocsc()
-    lu = splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": False})
-    B = np.zeros((trans.size, g + 1), dtype=np.float64)
-    B[:, :g] = (Pta @ sp.csr_matrix((np.ones(pers.size), (np.arange(pers.size), attractor[pers])), shape=(pers.size, g))).toarray()
-    B[:, g] = 1.0
-    sol = lu.solve(B)
-    xs = np.clip(sol[:, :g], 0.0, 1.0)
-    xs /= np.maximum(xs.sum(axis=1, keepdims=True), 1e-300)
-    X[trans] = xs
-    tta[trans] = sol[:, g]
-    return X, tta
-
-
 def _scatter_words(grid: CellGrid, words: NDArray[np.uint64]) -> NDArray[np.uint64]:
     out = np.zeros((words.shape[1], grid.shape[0] * grid.shape[1]), dtype=np.uint64)
     out[:, grid.index] = words.T
     return out.reshape(words.shape[1], *grid.shape)
 
 
-def groups_dataset(grid: CellGrid, groups: Groups) -> xr.Dataset:
+def groups_dataset(grid: CellGrid, groups: Groups, max_dense: int = 50_000_000) -> xr.Dataset:
     """The analysis on the ``(eta, xi)`` grid as an xarray Dataset.
 
     Variables: ``kind`` (0 excluded, 1 attractor, 2 domain, 3 boundary), ``attractor`` (index or
     -1), ``group`` (transient group index or -1), ``domiciles`` (bitmask words), ``absorption``
-    (attractor, eta, xi) and ``time_to_absorption`` (steps).
+    (attractor, eta, xi; only when g x N <= ``max_dense``), ``likely_attractor`` and its
+    probability, and ``time_to_absorption`` (steps).
     """
     dims = ("eta", "xi")
     data = {
@@ -309,6 +265,11 @@ def groups_dataset(grid: CellGrid, groups: Groups) -> xr.Dataset:
         "domiciles": (("word", *dims), _scatter_words(grid, groups.domiciles)),
     }
     if groups.absorption is not None:
-        data["absorption"] = (("attractor_index", *dims), np.stack([grid.to_grid(groups.absorption[:, a]) for a in range(groups.n_attractors)]) if groups.n_attractors else np.zeros((0, *grid.shape)))
+        if groups.n_attractors * grid.n <= max_dense:
+            dense = groups.absorption.toarray()
+            data["absorption"] = (("attractor_index", *dims), np.stack([grid.to_grid(dense[:, a]) for a in range(groups.n_attractors)]) if groups.n_attractors else np.zeros((0, *grid.shape)))
+        best = groups.absorption.argmax(axis=1).A.ravel() if groups.n_attractors else np.zeros(grid.n, dtype=np.int64)
+        data["likely_attractor"] = (dims, grid.to_grid(best, fill=-1).astype(np.int32))
+        data["likely_attractor_probability"] = (dims, grid.to_grid(groups.absorption.max(axis=1).toarray().ravel() if groups.n_attractors else np.zeros(grid.n)))
         data["time_to_absorption"] = (dims, grid.to_grid(groups.time_to_absorption), {"units": "steps"})
     return xr.Dataset(data, attrs={"n_attractors": groups.n_attractors, "transient_groups": ";".join(g.label for g in groups.transient_groups)})

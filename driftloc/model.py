@@ -4,6 +4,7 @@ Layout of a model directory (format version :data:`FORMAT_VERSION`)::
 
     model.json     metadata (ModelMeta), the analysis summary and the sha256 of every other file
     cells.nc       per-cell geometry, velocities and analysis (NetCDF via xarray), grid shape
+    absorption.npz absorption probabilities, sparse (N, g) CSR
     P_000.npz ...  one scipy.sparse CSR transition matrix per record
 
 ``save_model`` writes into a temporary sibling directory and renames it into place, so a reader
@@ -39,6 +40,7 @@ from driftloc.geo import LocalProjection
 FORMAT_VERSION = 1
 META_FILE = "model.json"
 CELLS_FILE = "cells.nc"
+ABSORPTION_FILE = "absorption.npz"
 
 
 def _iso(t: np.datetime64) -> str | None:
@@ -180,8 +182,7 @@ def _cells_dataset(model: Model) -> xr.Dataset:
             "n_scc": gr.n_scc,
         },
     )
-    if gr.absorption is not None and gr.time_to_absorption is not None:
-        ds["absorption"] = (("cell", "attractor_index"), gr.absorption)
+    if gr.time_to_absorption is not None:
         ds["time_to_absorption"] = ("cell", gr.time_to_absorption, {"units": "steps"})
     return ds
 
@@ -196,6 +197,9 @@ def save_model(model: Model, out_dir: str | os.PathLike[str]) -> Model:
         files: dict[str, str] = {}
         _cells_dataset(model).to_netcdf(tmp / CELLS_FILE, engine="netcdf4")
         files[CELLS_FILE] = sha256_file(tmp / CELLS_FILE)
+        if model.groups.absorption is not None:
+            sp.save_npz(tmp / ABSORPTION_FILE, sp.csr_matrix(model.groups.absorption), compressed=True)
+            files[ABSORPTION_FILE] = sha256_file(tmp / ABSORPTION_FILE)
         for k, P in enumerate(model.chain.P):
             name = f"P_{k:03d}.npz"
             sp.save_npz(tmp / name, sp.csr_matrix(P), compressed=True)
@@ -271,6 +275,7 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
         with xr.open_dataset(p / CELLS_FILE, engine="netcdf4") as ds:
             ds = ds.load()
         mats = tuple(sp.load_npz(p / f"P_{k:03d}.npz").tocsr() for k in range(len(meta.record_times)))
+        absorption = sp.load_npz(p / ABSORPTION_FILE).tocsr() if ABSORPTION_FILE in files else None
     except Exception as exc:  # checksums matched, so this is an incompatible writer
         raise ModelError(f"{p}: cannot read model data ({type(exc).__name__}: {exc})") from exc
     proj = LocalProjection(float(ds.attrs["proj_lon0"]), float(ds.attrs["proj_lat0"]))
@@ -294,7 +299,7 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
             for t in doc.get("transient_groups", [])
         ),
         domiciles=ds["domiciles"].values.astype(np.uint64),
-        absorption=ds["absorption"].values if "absorption" in ds else None,
+        absorption=absorption,
         time_to_absorption=ds["time_to_absorption"].values if "time_to_absorption" in ds else None,
         n_scc=int(ds.attrs["n_scc"]),
     )

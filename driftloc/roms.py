@@ -179,21 +179,27 @@ def _to_rho(
     valid = np.isfinite(vals)
     if face_mask is not None:
         valid &= face_mask
+    open_face = np.ones(vals.shape, dtype=bool) if face_mask is None else np.broadcast_to(face_mask, vals.shape)
     vals = np.where(valid, vals, 0.0)
-    w = valid.astype(np.float64)
     axis = -1 if axis_kind == "xi" else -2
-    pad = [(0, 0)] * vals.ndim
-    pad[axis] = (1, 1)
-    vp = np.pad(vals, pad)
-    wp = np.pad(w, pad)
-    lo = [slice(None)] * vals.ndim
-    hi = [slice(None)] * vals.ndim
-    lo[axis] = slice(0, -1)
-    hi[axis] = slice(1, None)
-    s = vp[tuple(lo)] + vp[tuple(hi)]
-    n = wp[tuple(lo)] + wp[tuple(hi)]
+
+    def pair_sum(a: NDArray[np.float64]) -> NDArray[np.float64]:
+        pad = [(0, 0)] * a.ndim
+        pad[axis] = (1, 1)
+        ap = np.pad(a, pad)
+        lo = [slice(None)] * a.ndim
+        hi = [slice(None)] * a.ndim
+        lo[axis] = slice(0, -1)
+        hi[axis] = slice(1, None)
+        return ap[tuple(lo)] + ap[tuple(hi)]
+
+    s = pair_sum(vals)
+    n = pair_sum(valid.astype(np.float64))
+    n_open = pair_sum(open_face.astype(np.float64))
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n > 0, s / np.maximum(n, 1.0), 0.0)
+        mean = s / np.maximum(n, 1.0)
+    # no valid face: 0 between two walls, missing data (NaN) when an open face has no value
+    return np.where(n > 0, mean, np.where(n_open > 0, np.nan, 0.0))
 
 
 def _face_kind(var: xr.DataArray, rho_dims: tuple[str, str], which: str, source: object) -> Literal["xi", "eta", "rho"]:

@@ -1,0 +1,145 @@
+"""Analytic current fields on a regular grid, as :class:`~driftloc.layer.Layer` objects.
+
+For tests, benchmarks and teaching: their long-term behaviour is known in advance.
+
+* :func:`uniform_drift`: constant velocity; every cell drifts to the downstream edge.
+* :func:`two_sinks`: a double-well gradient flow; two attractors, a domain of attraction each
+  and a boundary region along the separatrix.
+* :func:`multi_sinks`: a lattice of sinks (many attractors), for scale benchmarks.
+* :func:`double_gyre`: the classic (optionally time-periodic) double gyre.
+* :func:`vortex`: solid-body rotation about the centre (cycle attractors).
+
+The grid is placed on a local plane about (``lon0``, ``lat0``); spacing ``cell_m`` metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from driftloc.geo import LocalProjection
+from driftloc.layer import Layer
+
+
+def regular_layer(
+    u: NDArray[np.float64],
+    v: NDArray[np.float64],
+    cell_m: float = 1000.0,
+    land: NDArray[np.bool_] | None = None,
+    lon0: float = -124.5,
+    lat0: float = 44.5,
+    times: NDArray[np.datetime64] | None = None,
+    depth: float = 0.0,
+    name: str = "analytic",
+) -> Layer:
+    """Wrap velocity arrays ``(nt, ny, nx)`` or ``(ny, nx)`` (m/s, east/north) on a regular grid
+    of ``cell_m`` metres into a Layer. ``land`` ``(ny, nx)`` marks excluded cells."""
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    if u.ndim == 2:
+        u, v = u[None], v[None]
+    nt, ny, nx = u.shape
+    proj = LocalProjection(lon0, lat0)
+    jj, ii = np.meshgrid(np.arange(nx, dtype=np.float64), np.arange(ny, dtype=np.float64))
+    x = (jj - (nx - 1) / 2) * cell_m
+    y = (ii - (ny - 1) / 2) * cell_m
+    lon, lat = proj.inverse(x, y)
+    land = np.zeros((ny, nx), dtype=bool) if land is None else np.asarray(land, dtype=bool)
+    if times is None:
+        times = np.datetime64("2024-01-01T00:00:00", "s") + np.arange(nt) * np.timedelta64(3600, "s")
+    u = np.where(land[None], np.nan, u)
+    v = np.where(land[None], np.nan, v)
+    return Layer(
+        lon=lon, lat=lat, x=x, y=y, dx=np.full((ny, nx), cell_m), dy=np.full((ny, nx), cell_m),
+        u=u, v=v, land=land, times=np.asarray(times, dtype="datetime64[s]"), depth=depth,
+        projection=proj, source=name,
+    )
+
+
+def _xy(ny: int, nx: int, cell_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    jj, ii = np.meshgrid(np.arange(nx, dtype=np.float64), np.arange(ny, dtype=np.float64))
+    return (jj - (nx - 1) / 2) * cell_m, (ii - (ny - 1) / 2) * cell_m
+
+
+def uniform_drift(ny: int = 20, nx: int = 30, u: float = 0.2, v: float = 0.0, cell_m: float = 1000.0) -> Layer:
+    """Constant current ``(u, v)`` m/s everywhere."""
+    return regular_layer(np.full((ny, nx), u), np.full((ny, nx), v), cell_m, name="uniform_drift")
+
+
+def _sink_field(
+    x: NDArray[np.float64], y: NDArray[np.float64], sinks: NDArray[np.float64], speed: float, radius_m: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Velocity pointing to the nearest sink, ``speed`` m/s far away, slowing linearly inside
+    ``radius_m`` of the sink (so a sink is a stable node, not a jump)."""
+    d2 = (x[..., None] - sinks[:, 0]) ** 2 + (y[..., None] - sinks[:, 1]) ** 2
+    k = np.argmin(d2, axis=-1)
+    dx = sinks[k, 0] - x
+    dy = sinks[k, 1] - y
+    dist = np.hypot(dx, dy)
+    mag = speed * np.minimum(dist / radius_m, 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ux = np.where(dist > 0, dx / dist, 0.0) * mag
+        uy = np.where(dist > 0, dy / dist, 0.0) * mag
+    return ux, uy
+
+
+def two_sinks(ny: int = 21, nx: int = 29, speed: float = 0.1, cell_m: float = 1000.0) -> Layer:
+    """Double-well gradient flow: stable nodes at a quarter and three quarters of the width and a
+    saddle at the centre, ``u = -s xn (xn^2 - 1)``, ``v = -s yn`` with ``xn, yn`` the position
+    scaled so the sinks sit at ``xn = +-1``; ``s = speed`` m/s. Two attractors, a domain each and a
+    boundary region around the stable manifold of the saddle (the central column)."""
+    x, y = _xy(ny, nx, cell_m)
+    a = max(x.max() / 2, cell_m)
+    b = max(y.max(), cell_m)
+    xn, yn = x / a, y / b
+    return regular_layer(-speed * xn * (xn**2 - 1), -speed * yn, cell_m, name="two_sinks")
+
+
+def multi_sinks(ny: int, nx: int, spacing: int = 50, speed: float = 0.1, cell_m: float = 1000.0) -> Layer:
+    """A square lattice of sinks every ``spacing`` cells (about (ny/spacing)*(nx/spacing) attractors)."""
+    x, y = _xy(ny, nx, cell_m)
+    cy = (np.arange(spacing / 2, ny, spacing) - (ny - 1) / 2) * cell_m
+    cx = (np.arange(spacing / 2, nx, spacing) - (nx - 1) / 2) * cell_m
+    gx, gy = np.meshgrid(cx, cy)
+    sinks = np.column_stack([gx.ravel(), gy.ravel()])
+    # nearest sink by lattice arithmetic (O(N), no N x S distance matrix)
+    kx = np.clip(np.round((x / cell_m + (nx - 1) / 2 - spacing / 2) / spacing), 0, cx.size - 1).astype(np.int64)
+    ky = np.clip(np.round((y / cell_m + (ny - 1) / 2 - spacing / 2) / spacing), 0, cy.size - 1).astype(np.int64)
+    tx, ty = cx[kx], cy[ky]
+    dx, dy = tx - x, ty - y
+    dist = np.hypot(dx, dy)
+    mag = speed * np.minimum(dist / (3 * cell_m), 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(dist > 0, dx / dist, 0.0) * mag
+        v = np.where(dist > 0, dy / dist, 0.0) * mag
+    del sinks
+    return regular_layer(u, v, cell_m, name="multi_sinks")
+
+
+def double_gyre(
+    ny: int = 25, nx: int = 50, amplitude: float = 0.1, eps: float = 0.0, period_s: float = 10 * 86400.0,
+    n_records: int = 1, record_s: float = 3600.0, cell_m: float = 1000.0,
+) -> Layer:
+    """Double gyre on a ``[0, 2] x [0, 1]`` box scaled to the grid; ``amplitude`` in m/s.
+
+    ``eps > 0`` makes the separatrix oscillate with period ``period_s`` seconds (``n_records``
+    records ``record_s`` apart): a time-varying test field.
+    """
+    jj, ii = np.meshgrid(np.linspace(0.0, 2.0, nx), np.linspace(0.0, 1.0, ny))
+    us, vs = [], []
+    for k in range(n_records):
+        w = 2 * np.pi / period_s
+        a = eps * np.sin(w * k * record_s)
+        b = 1 - 2 * a
+        f = a * jj**2 + b * jj
+        dfdx = 2 * a * jj + b
+        us.append(-np.pi * amplitude * np.sin(np.pi * f) * np.cos(np.pi * ii))
+        vs.append(np.pi * amplitude * np.cos(np.pi * f) * np.sin(np.pi * ii) * dfdx)
+    times = np.datetime64("2024-01-01T00:00:00", "s") + (np.arange(n_records) * record_s).astype("timedelta64[s]")
+    return regular_layer(np.stack(us), np.stack(vs), cell_m, times=times, name="double_gyre")
+
+
+def vortex(ny: int = 21, nx: int = 21, omega: float = 2e-5, cell_m: float = 1000.0) -> Layer:
+    """Solid-body rotation (counter-clockwise) with angular velocity ``omega`` rad/s."""
+    x, y = _xy(ny, nx, cell_m)
+    return regular_layer(-omega * y, omega * x, cell_m, name="vortex")

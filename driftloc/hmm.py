@@ -1,0 +1,1055 @@
+"""Hidden Markov model of a compass log over a cell-mapping chain: Viterbi, forward-backward and
+:func:`localize`.
+
+Model
+-----
+Hidden state ``x_t`` (t = 0..T) is the water cell at the t-th log time; ``x_{t+1}`` follows the
+chain's transition matrix for interval t (``chain.transition(t, start_record)``: one matrix per
+record of a time-varying chain). Reading ``o_t`` (t = 0..T-1) is the compass symbol of interval t.
+The joint probability of a path and the readings is::
+
+    pi(x_0) * prod_t P_t[x_t, x_{t+1}] * Q[s_t(x_t, x_{t+1}), o_t] * e(x_T)
+
+where ``Q[s, o]`` (an :class:`Emission`, rows summing to 1 over the 9 symbols) is the
+probability of reading ``o`` when the "true symbol" is ``s``, and ``e`` an optional end-fix
+weight. Two choices of the true symbol ``s_t``:
+
+``"move"`` (default)
+    The symbol of the transition itself: the sector of the vector from the centre of ``x_t`` to
+    the centre of ``x_{t+1}``, or ``idle`` when ``x_{t+1} == x_t``
+    (:func:`driftloc.compass.move_direction`). This is what the compass measures (the direction
+    the drifter moved) and it discriminates between the successors of a cell: a GCM row spreads
+    ``1 - r`` over several neighbours, and an ``E`` reading tells the eastern successor from the
+    western one. It is the default because with it the readings carry information beyond the
+    model's own flow: under forecast error the real drifter does not follow the forecast flow, and
+    the readings of its actual moves are what pulls the estimate back.
+``"flow"`` (the paper's state emission)
+    The symbol of the local flow at ``x_t`` for that record: the sector of ``(u, v)``, or
+    ``idle`` when ``|F| dt`` is below ``idle_fraction`` (default half) of the cell size
+    ``sqrt(dx dy)``. The emission depends on the state only, so it is an ordinary HMM (what
+    hmmlearn can represent); it cannot tell apart the successors of a cell, and a reading only
+    confirms or rejects the forecast direction at the current cell.
+
+The default confusion distribution ``Q`` (see :class:`Emission`): for a true sector ``s`` the
+reading is ``s`` with probability ``q`` (0.8), each of the two adjacent sectors ``s +- 45 deg``
+with ``(1 - q - p_idle - 5 floor) / 2`` (0.0775), ``idle`` with ``p_idle`` (0.02) and each of the
+5 other sectors with ``floor`` (0.005). For a true ``idle`` the reading is ``idle`` with
+``q_idle`` (0.8) and any sector with ``(1 - q_idle) / 8`` (0.025). Every entry is positive, so a
+single wrong reading never makes a log impossible; only the chain's sparsity (no transition) does.
+
+Algorithms
+----------
+Per record the transition matrix is stored by destination (CSC): for each cell ``j`` its
+predecessors ``i``, ``log P_ij``, ``P_ij`` and the true symbol of ``i -> j``. A Viterbi step is
+``delta'[j] = max_i delta[i] + log P_ij + log Q[sym_ij, o_t]`` over the <= a few dozen
+predecessors of ``j``: O(T * nnz) time in a numba kernel parallel over destinations, never a
+dense ``N x N`` array. Back-pointers are the predecessor *slot* (position in ``j``'s list),
+``(T, N)`` uint8 when every in-degree is <= 255 (uint16 / uint32 otherwise), so memory is
+``T * N`` bytes plus the chain.
+
+Forward-backward is the scaled algorithm (each forward vector normalised to sum 1, the scale
+factors give the log-likelihood). To keep memory at ``O(sqrt(T) N)`` instead of ``O(T N)``, the
+forward pass keeps a checkpoint every ``K = ceil(sqrt(T + 1))`` steps and the backward pass
+recomputes each block's forward vectors from its checkpoint. Per-step summaries (marginal of a
+given path's cell, MAP cell, smallest credible region and its area) are computed on the fly;
+the dense ``(T + 1, N)`` float32 marginals are returned only on request.
+
+All probabilities are natural; ``log`` is the natural logarithm; distances are metres unless a
+name ends in ``_km``; areas in ``_km2`` are km^2.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC
+from typing import Any, Literal, NamedTuple
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+from numba import prange
+from numpy.typing import ArrayLike, NDArray
+
+from driftloc.analysis import Groups
+from driftloc.cellmap import Chain
+from driftloc.cells import CellGrid
+from driftloc.compass import IDLE, N_SECTORS, N_SYMBOLS, SYMBOLS, direction_symbol, move_direction
+from driftloc.errors import ImpossibleLogError, LogError
+from driftloc.log import CompassLog
+
+EmissionKind = Literal["move", "flow"]
+StartMode = Literal["deterministic", "neighbourhood", "neighborhood", "uniform"]
+EndMode = Literal["soft", "hard", "ignore"]
+
+#: a fix farther than this many cell sizes from the nearest water cell is rejected
+MAX_OFFSET_CELLS = 3.0
+#: default refusal threshold for dense marginals: (T + 1) * N float32 entries
+MAX_DENSE_ENTRIES = 50_000_000
+
+
+# ----------------------------------------------------------------------------------------------
+# Emission model
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Emission:
+    """Compass emission model (see the module docstring).
+
+    Attributes:
+        kind: ``"move"`` (true symbol of the transition, default) or ``"flow"`` (symbol of the
+            local flow at the source cell: a state emission).
+        q: probability of the correct sector when the true symbol is a sector.
+        p_idle: probability of reading ``idle`` when the true symbol is a sector.
+        floor: probability of each of the 5 non-adjacent sectors when the true symbol is a
+            sector. The two adjacent sectors share the rest equally.
+        q_idle: probability of reading ``idle`` when the true symbol is ``idle``; the 8 sectors
+            share the rest equally.
+        idle_fraction: ``"flow"`` only: a cell's flow symbol is ``idle`` when ``|F| * dt`` is at
+            most this fraction of the cell size ``sqrt(dx * dy)``.
+    """
+
+    kind: EmissionKind = "move"
+    q: float = 0.8
+    p_idle: float = 0.02
+    floor: float = 0.005
+    q_idle: float = 0.8
+    idle_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("move", "flow"):
+            raise ValueError(f"emission kind must be 'move' or 'flow', got {self.kind!r}")
+        for name in ("q", "p_idle", "floor", "q_idle"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and 0.0 <= val <= 1.0):
+                raise ValueError(f"emission {name} must be a probability in [0, 1], got {val}")
+        if self.neighbour_probability < -1e-12:
+            raise ValueError(
+                f"emission q + p_idle + 5 * floor = {self.q + self.p_idle + 5 * self.floor:.6g} "
+                "exceeds 1; lower q, p_idle or floor"
+            )
+        if not (math.isfinite(self.idle_fraction) and self.idle_fraction >= 0.0):
+            raise ValueError(f"idle_fraction must be >= 0, got {self.idle_fraction}")
+
+    @property
+    def neighbour_probability(self) -> float:
+        """Probability of each of the two sectors adjacent to a true sector."""
+        return (1.0 - self.q - self.p_idle - 5.0 * self.floor) / 2.0
+
+    def matrix(self) -> NDArray[np.float64]:
+        """``(9, 9)`` float64 ``Q[true_symbol, reading]``; every row sums to 1."""
+        Q = np.zeros((N_SYMBOLS, N_SYMBOLS), dtype=np.float64)
+        nb = max(self.neighbour_probability, 0.0)
+        for s in range(N_SECTORS):
+            Q[s, :N_SECTORS] = self.floor
+            Q[s, s] = self.q
+            Q[s, (s + 1) % N_SECTORS] = nb
+            Q[s, (s - 1) % N_SECTORS] = nb
+            Q[s, IDLE] = self.p_idle
+        Q[IDLE, :N_SECTORS] = (1.0 - self.q_idle) / N_SECTORS
+        Q[IDLE, IDLE] = self.q_idle
+        Q /= Q.sum(axis=1, keepdims=True)  # exact normalisation against rounding
+        return Q
+
+    def state_symbols(self, chain: Chain, record: int) -> NDArray[np.int8]:
+        """``(N,)`` int8 flow symbol of every cell for ``record`` (used by ``kind="flow"``)."""
+        g = chain.grid
+        size = np.sqrt(g.dx * g.dy)
+        return direction_symbol(
+            chain.u[record] * chain.dt, chain.v[record] * chain.dt, self.idle_fraction * size
+        )
+
+    def edge_symbols(
+        self, chain: Chain, record: int, src: NDArray[np.integer], dst: NDArray[np.integer]
+    ) -> NDArray[np.int8]:
+        """True symbol of each transition ``src[e] -> dst[e]`` (int8, shape of ``src``)."""
+        if self.kind == "move":
+            return move_direction(chain.grid, src, dst)
+        return self.state_symbols(chain, record)[np.asarray(src, dtype=np.int64)]
+
+
+# ----------------------------------------------------------------------------------------------
+# Per-record sparse structures
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Predecessors:
+    """One transition matrix stored by destination (CSC) with E nonzero entries.
+
+    Attributes:
+        ptr: ``(N + 1,)`` int64; the predecessors of cell ``j`` are entries ``ptr[j]:ptr[j+1]``.
+        src: ``(E,)`` int32 source cell of each entry (ascending within a destination).
+        logp: ``(E,)`` float64 ``log P[src, j]``.
+        p: ``(E,)`` float64 ``P[src, j]``.
+        sym: ``(E,)`` int8 true symbol of the transition (emission model dependent).
+    """
+
+    ptr: NDArray[np.int64]
+    src: NDArray[np.int32]
+    logp: NDArray[np.float64]
+    p: NDArray[np.float64]
+    sym: NDArray[np.int8]
+
+    @property
+    def max_indegree(self) -> int:
+        return int(np.diff(self.ptr).max(initial=0))
+
+
+@dataclass(frozen=True, eq=False)
+class Successors:
+    """One transition matrix stored by source (CSR): ``ptr`` ``(N + 1,)`` int64, ``dst``
+    ``(E,)`` int32, ``p`` ``(E,)`` float64 and ``sym`` ``(E,)`` int8 as in :class:`Predecessors`."""
+
+    ptr: NDArray[np.int64]
+    dst: NDArray[np.int32]
+    p: NDArray[np.float64]
+    sym: NDArray[np.int8]
+
+
+def build_predecessors(chain: Chain, record: int, emission: Emission) -> Predecessors:
+    """The :class:`Predecessors` of ``chain.P[record]`` under ``emission`` (vectorised)."""
+    P = sp.csc_matrix(chain.P[record], dtype=np.float64)
+    P.eliminate_zeros()
+    P.sort_indices()
+    ptr = P.indptr.astype(np.int64)
+    src = P.indices.astype(np.int32)
+    dst = np.repeat(np.arange(P.shape[1], dtype=np.int64), np.diff(ptr))
+    sym = emission.edge_symbols(chain, record, src, dst)
+    p = P.data.astype(np.float64)
+    return Predecessors(ptr=ptr, src=src, logp=np.log(p), p=p, sym=sym)
+
+
+def build_successors(chain: Chain, record: int, emission: Emission) -> Successors:
+    """The :class:`Successors` of ``chain.P[record]`` under ``emission`` (vectorised)."""
+    P = sp.csr_matrix(chain.P[record], dtype=np.float64)
+    P.eliminate_zeros()
+    P.sort_indices()
+    ptr = P.indptr.astype(np.int64)
+    dst = P.indices.astype(np.int32)
+    src = np.repeat(np.arange(P.shape[0], dtype=np.int64), np.diff(ptr))
+    sym = emission.edge_symbols(chain, record, src, dst)
+    return Successors(ptr=ptr, dst=dst, p=P.data.astype(np.float64), sym=sym)
+
+
+class CompassHMM:
+    """A chain plus an emission model, with the per-record sparse structures built on demand.
+
+    Build one per (chain, emission) and reuse it for many logs: the structures cost about as
+    much as one Viterbi pass over a few dozen steps. Caching is per instance, nothing global.
+    """
+
+    def __init__(self, chain: Chain, emission: Emission | None = None) -> None:
+        self.chain = chain
+        self.emission = emission if emission is not None else Emission()
+        self.Q = self.emission.matrix()
+        with np.errstate(divide="ignore"):
+            self.logQ = np.log(self.Q)
+        self._pred: dict[int, Predecessors] = {}
+        self._succ: dict[int, Successors] = {}
+
+    @property
+    def n(self) -> int:
+        return self.chain.n
+
+    def predecessors(self, record: int) -> Predecessors:
+        if record not in self._pred:
+            self._pred[record] = build_predecessors(self.chain, record, self.emission)
+        return self._pred[record]
+
+    def successors(self, record: int) -> Successors:
+        if record not in self._succ:
+            self._succ[record] = build_successors(self.chain, record, self.emission)
+        return self._succ[record]
+
+    def step_records(self, n_steps: int, start_record: int = 0) -> NDArray[np.int64]:
+        """``(n_steps,)`` record index of the matrix used for each interval (as
+        :meth:`Chain.transition`: the next record each step, the last one held)."""
+        n_rec = len(self.chain.P)
+        if not 0 <= start_record < n_rec:
+            raise ValueError(f"start_record must be in [0, {n_rec}), got {start_record}")
+        return np.minimum(start_record + np.arange(n_steps, dtype=np.int64), n_rec - 1)
+
+
+def _as_hmm(model: CompassHMM | Chain, emission: Emission | None) -> CompassHMM:
+    if isinstance(model, CompassHMM):
+        if emission is not None and emission != model.emission:
+            raise ValueError("emission given together with a CompassHMM built for another one")
+        return model
+    return CompassHMM(model, emission)
+
+
+def _plan(hmm: CompassHMM, n_steps: int, start_record: int) -> tuple[list[int], NDArray[np.int64]]:
+    """Distinct records used by a log and the per-step block index into that list."""
+    recs = hmm.step_records(n_steps, start_record)
+    used, blk = np.unique(recs, return_inverse=True)
+    return [int(r) for r in used], blk.astype(np.int64).ravel()
+
+
+def _stack(parts: Sequence[Any], names: Sequence[str]) -> tuple[NDArray[np.int64], list[Any]]:
+    """Stack per-record CSR/CSC structures: ``(B, N + 1)`` int64 absolute offsets and the
+    concatenated entry arrays named ``names`` (no copy for a single record)."""
+    if len(parts) == 1:
+        return parts[0].ptr[None, :], [getattr(parts[0], nm) for nm in names]
+    offs = np.cumsum([0] + [int(p.ptr[-1]) for p in parts[:-1]], dtype=np.int64)
+    ptr = np.stack([p.ptr + o for p, o in zip(parts, offs, strict=True)])
+    return ptr, [np.concatenate([getattr(p, nm) for p in parts]) for nm in names]
+
+
+# ----------------------------------------------------------------------------------------------
+# numba kernels
+# ----------------------------------------------------------------------------------------------
+
+
+@numba.njit(parallel=True, cache=True)
+def _viterbi_pass(buf, obs, blk, ptr, src, logp, sym, logqt, back):  # pragma: no cover - jit
+    """Max-product recursion. ``buf`` (2, N): row 0 holds log pi on entry; after step t the
+    scores are in row (t + 1) % 2. ``back`` (T, N) receives predecessor slots. Returns the first
+    step after which every score is -inf, or -1."""
+    n = buf.shape[1]
+    for t in range(obs.size):
+        cur = buf[t % 2]
+        nxt = buf[(t + 1) % 2]
+        b = blk[t]
+        lq = logqt[obs[t]]
+        bt = back[t]
+        alive = 0
+        for j in prange(n):
+            e0 = ptr[b, j]
+            e1 = ptr[b, j + 1]
+            best = -np.inf
+            arg = 0
+            for e in range(e0, e1):
+                val = cur[src[e]] + logp[e] + lq[sym[e]]
+                if val > best:
+                    best = val
+                    arg = e - e0
+            nxt[j] = best
+            bt[j] = arg
+            if best > -np.inf:
+                alive += 1
+        if alive == 0:
+            return t
+    return -1
+
+
+@numba.njit(cache=True)
+def _backtrack(last, back, blk, ptr, src):  # pragma: no cover - jit
+    """Follow predecessor slots back from cell ``last`` at step T; ``(T + 1,)`` int64 path."""
+    T = back.shape[0]
+    path = np.empty(T + 1, dtype=np.int64)
+    path[T] = last
+    for t in range(T - 1, -1, -1):
+        j = path[t + 1]
+        path[t] = src[ptr[blk[t], j] + np.int64(back[t, j])]
+    return path
+
+
+@numba.njit(parallel=True, cache=True)
+def _forward_pass(buf, obs, blk, ptr, src, p, sym, qt, every, store, scales):  # pragma: no cover
+    """Scaled forward recursion. ``buf`` (2, N): row 0 holds a normalised alpha_0 on entry;
+    after step t the normalised alpha_{t+1} is in row (t + 1) % 2 and its pre-normalisation sum
+    in ``scales[t]``. When ``(t + 1) % every == 0`` alpha_{t+1} is copied to
+    ``store[(t + 1) // every]``. Returns the first step with zero total mass, or -1."""
+    n = buf.shape[1]
+    for t in range(obs.size):
+        cur = buf[t % 2]
+        nxt = buf[(t + 1) % 2]
+        b = blk[t]
+        qr = qt[obs[t]]
+        total = 0.0
+        for j in prange(n):
+            acc = 0.0
+            for e in range(ptr[b, j], ptr[b, j + 1]):
+                acc += cur[src[e]] * p[e] * qr[sym[e]]
+            nxt[j] = acc
+            total += acc
+        scales[t] = total
+        if not (total > 0.0 and total < np.inf):
+            return t
+        inv = 1.0 / total
+        keep = (t + 1) % every == 0
+        k = (t + 1) // every
+        for j in prange(n):
+            nxt[j] *= inv
+            if keep:
+                store[k, j] = nxt[j]
+    return -1
+
+
+@numba.njit(parallel=True, cache=True)
+def _backward_block(out, alphas, obs, blk, ptr, dst, p, sym, qt, scales):  # pragma: no cover
+    """Scaled backward recursion over K steps. ``out`` (K + 1, N): row K holds beta at the block
+    end on entry; rows K-1..0 receive beta_t, set to 0 where ``alphas[k]`` (the forward vector)
+    is 0 (such cells cannot carry posterior mass; this also keeps beta finite)."""
+    n = out.shape[1]
+    for k in range(obs.size - 1, -1, -1):
+        nxt = out[k + 1]
+        cur = out[k]
+        a = alphas[k]
+        b = blk[k]
+        qr = qt[obs[k]]
+        inv = 1.0 / scales[k]
+        for i in prange(n):
+            if a[i] > 0.0:
+                acc = 0.0
+                for e in range(ptr[b, i], ptr[b, i + 1]):
+                    acc += p[e] * qr[sym[e]] * nxt[dst[e]]
+                cur[i] = acc * inv
+            else:
+                cur[i] = 0.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Viterbi
+# ----------------------------------------------------------------------------------------------
+
+
+class ViterbiResult(NamedTuple):
+    """Most likely path: ``path`` ``(T + 1,)`` int64 cell ids and its joint ``log_probability``
+    (including the log of the end-fix weight when one was given)."""
+
+    path: NDArray[np.int64]
+    log_probability: float
+
+
+def _check_obs(observations: ArrayLike) -> NDArray[np.int8]:
+    obs = np.asarray(observations)
+    if obs.ndim != 1 or obs.size == 0:
+        raise ValueError(f"observations must be a non-empty 1-D array, got shape {obs.shape}")
+    if not np.issubdtype(obs.dtype, np.integer):
+        raise ValueError(f"observations must be integer symbol indices, got dtype {obs.dtype}")
+    bad = np.flatnonzero((obs < 0) | (obs >= N_SYMBOLS))
+    if bad.size:
+        raise ValueError(f"observation {bad[0]} is {obs[bad[0]]}, not a symbol index in 0..8")
+    return obs.astype(np.int8)
+
+
+def _check_start(start_prob: ArrayLike, n: int) -> NDArray[np.float64]:
+    pi = np.asarray(start_prob, dtype=np.float64)
+    if pi.shape != (n,):
+        raise ValueError(f"start distribution must have shape ({n},), got {pi.shape}")
+    if not np.all(np.isfinite(pi)) or np.any(pi < 0):
+        raise ValueError("start distribution must be finite and non-negative")
+    tot = pi.sum()
+    if tot <= 0:
+        raise ValueError("start distribution has no mass")
+    return pi / tot
+
+
+def _check_end(end_log: ArrayLike | None, n: int) -> NDArray[np.float64] | None:
+    if end_log is None:
+        return None
+    w = np.asarray(end_log, dtype=np.float64)
+    if w.shape != (n,):
+        raise ValueError(f"end log-weights must have shape ({n},), got {w.shape}")
+    if np.any(np.isnan(w)) or np.any(w == np.inf):
+        raise ValueError("end log-weights must be finite or -inf")
+    return w
+
+
+def _slot_dtype(max_indegree: int) -> type[np.unsignedinteger[Any]]:
+    if max_indegree <= 255:
+        return np.uint8
+    if max_indegree <= 65535:
+        return np.uint16
+    return np.uint32
+
+
+def _impossible_message(obs: NDArray[np.int8], step: int) -> str:
+    return (
+        f"compass log impossible under the model: no cell can explain readings 0..{step} "
+        f"(reading {step} is {SYMBOLS[int(obs[step])]!r}); the probability vanishes at step {step}"
+    )
+
+
+def viterbi(
+    model: CompassHMM | Chain,
+    observations: ArrayLike,
+    start_prob: ArrayLike,
+    *,
+    end_log: ArrayLike | None = None,
+    start_record: int = 0,
+    emission: Emission | None = None,
+) -> ViterbiResult:
+    """Most likely cell sequence for a compass log.
+
+    Args:
+        model: a :class:`CompassHMM` (reused structures) or a :class:`Chain` (wrapped with
+            ``emission``, default :class:`Emission`).
+        observations: ``(T,)`` symbol indices 0..8.
+        start_prob: ``(N,)`` initial distribution (normalised here).
+        end_log: optional ``(N,)`` log-weights of the final cell (0 = no penalty, -inf =
+            forbidden), e.g. from :func:`end_log_weights`.
+        start_record: chain record of the first interval (time-varying chains).
+
+    Returns:
+        :class:`ViterbiResult` ``(path, log_probability)``; ties go to the lowest cell id.
+
+    Raises:
+        ImpossibleLogError: no path has positive probability; ``step`` is the first reading
+            after which no cell remains possible (``T - 1`` when only the end fix is to blame).
+    """
+    hmm = _as_hmm(model, emission)
+    obs = _check_obs(observations)
+    pi = _check_start(start_prob, hmm.n)
+    end = _check_end(end_log, hmm.n)
+    used, blk = _plan(hmm, obs.size, start_record)
+    preds = [hmm.predecessors(r) for r in used]
+    ptr, (src, logp, sym) = _stack(preds, ("src", "logp", "sym"))
+    max_in = max(pr.max_indegree for pr in preds)
+    back = np.empty((obs.size, hmm.n), dtype=_slot_dtype(max_in))
+    buf = np.empty((2, hmm.n), dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        buf[0] = np.log(pi)
+    logqt = np.ascontiguousarray(hmm.logQ.T)
+    dead = _viterbi_pass(buf, obs, blk, ptr, src, logp, sym, logqt, back)
+    if dead >= 0:
+        raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
+    final = buf[obs.size % 2]
+    if end is not None:
+        final = final + end
+    last = int(np.argmax(final))
+    if not np.isfinite(final[last]):
+        step = obs.size - 1
+        raise ImpossibleLogError(
+            step, "compass log impossible under the model: no cell allowed by the end fix is "
+            f"reachable after the last reading (step {step})"
+        )
+    path = _backtrack(last, back, blk, ptr, src)
+    return ViterbiResult(path=path, log_probability=float(final[last]))
+
+
+def path_log_probability(
+    model: CompassHMM | Chain,
+    observations: ArrayLike,
+    start_prob: ArrayLike,
+    path: ArrayLike,
+    *,
+    end_log: ArrayLike | None = None,
+    start_record: int = 0,
+    emission: Emission | None = None,
+) -> float:
+    """Joint log-probability of one ``(T + 1,)`` path and the readings (``-inf`` if impossible):
+    the quantity :func:`viterbi` maximises."""
+    hmm = _as_hmm(model, emission)
+    obs = _check_obs(observations)
+    pi = _check_start(start_prob, hmm.n)
+    x = np.asarray(path, dtype=np.int64)
+    if x.shape != (obs.size + 1,):
+        raise ValueError(f"path must have T + 1 = {obs.size + 1} cells, got shape {x.shape}")
+    recs = hmm.step_records(obs.size, start_record)
+    with np.errstate(divide="ignore"):
+        total = float(np.log(pi[x[0]]))
+        for t in range(obs.size):
+            pij = float(hmm.chain.P[int(recs[t])][x[t], x[t + 1]])
+            s = hmm.emission.edge_symbols(hmm.chain, int(recs[t]), x[t : t + 1], x[t + 1 : t + 2])
+            total += float(np.log(pij)) + float(hmm.logQ[int(s[0]), int(obs[t])])
+    end = _check_end(end_log, hmm.n)
+    if end is not None:
+        total += float(end[x[-1]])
+    return total
+
+
+# ----------------------------------------------------------------------------------------------
+# Forward-backward
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Posterior:
+    """Forward-backward result for a log of T readings over N cells.
+
+    Attributes:
+        log_likelihood: ``log p(readings [, end fix])`` summed over all paths.
+        level: probability level of the credible regions.
+        map_cells: ``(T + 1,)`` int64 cell of highest marginal at each step.
+        map_prob: ``(T + 1,)`` float64 its marginal.
+        path_prob: ``(T + 1,)`` float64 marginal of the given path's cell at each step (``None``
+            when no path was given).
+        credible_cells: ``(T + 1,)`` int64 size of the smallest set of cells holding at least
+            ``level`` of the mass.
+        credible_area_km2: ``(T + 1,)`` float64 area of that set.
+        final: ``(N,)`` float64 marginal of the last state.
+        marginals: ``(T + 1, N)`` float32 all marginals (only when requested).
+    """
+
+    log_likelihood: float
+    level: float
+    map_cells: NDArray[np.int64]
+    map_prob: NDArray[np.float64]
+    path_prob: NDArray[np.float64] | None
+    credible_cells: NDArray[np.int64]
+    credible_area_km2: NDArray[np.float64]
+    final: NDArray[np.float64]
+    marginals: NDArray[np.float32] | None = field(default=None)
+
+
+def credible_region(marginal: ArrayLike, level: float = 0.9) -> NDArray[np.int64]:
+    """Smallest set of cells whose marginal mass is at least ``level`` (of the total), as cell
+    ids sorted by decreasing probability. ``marginal`` is ``(N,)``."""
+    g = np.asarray(marginal, dtype=np.float64)
+    if not 0.0 < level <= 1.0:
+        raise ValueError(f"credible level must be in (0, 1], got {level}")
+    nz = np.flatnonzero(g > 0)
+    if nz.size == 0:
+        return nz.astype(np.int64)
+    vals = g[nz]
+    order = np.argsort(-vals, kind="stable")
+    cs = np.cumsum(vals[order])
+    # a relative tolerance so that rounding in the cumulative sum cannot add one cell
+    k = int(np.searchsorted(cs, level * cs[-1] * (1.0 - 1e-12), side="left")) + 1
+    return nz[order[: min(k, nz.size)]].astype(np.int64)
+
+
+class _Summaries:
+    """Collects per-step summaries of posterior marginals."""
+
+    def __init__(self, n_states: int, grid: CellGrid, level: float,
+                 path: NDArray[np.int64] | None, dense: NDArray[np.float32] | None) -> None:
+        self.map_cells = np.zeros(n_states, dtype=np.int64)
+        self.map_prob = np.zeros(n_states, dtype=np.float64)
+        self.path_prob = None if path is None else np.zeros(n_states, dtype=np.float64)
+        self.cred_n = np.zeros(n_states, dtype=np.int64)
+        self.cred_area = np.zeros(n_states, dtype=np.float64)
+        self.area_km2 = grid.area_m2 / 1e6
+        self.level = level
+        self.path = path
+        self.dense = dense
+
+    def add(self, t: int, gamma: NDArray[np.float64]) -> None:
+        j = int(np.argmax(gamma))
+        self.map_cells[t] = j
+        self.map_prob[t] = gamma[j]
+        if self.path_prob is not None and self.path is not None:
+            self.path_prob[t] = gamma[self.path[t]]
+        reg = credible_region(gamma, self.level)
+        self.cred_n[t] = reg.size
+        self.cred_area[t] = float(self.area_km2[reg].sum())
+        if self.dense is not None:
+            self.dense[t] = gamma
+
+
+def _normalise_rows(block: NDArray[np.float64]) -> NDArray[np.float64]:
+    s = block.sum(axis=1, keepdims=True)
+    return block / np.where(s > 0, s, 1.0)
+
+
+def forward_backward(
+    model: CompassHMM | Chain,
+    observations: ArrayLike,
+    start_prob: ArrayLike,
+    *,
+    end_log: ArrayLike | None = None,
+    start_record: int = 0,
+    path: ArrayLike | None = None,
+    level: float = 0.9,
+    marginals: bool = False,
+    max_dense: int = MAX_DENSE_ENTRIES,
+    emission: Emission | None = None,
+) -> Posterior:
+    """Posterior marginals of the cell at every step (scaled forward-backward, checkpointed).
+
+    Args:
+        model, observations, start_prob, end_log, start_record, emission: as :func:`viterbi`.
+        path: optional ``(T + 1,)`` cells whose marginal is reported per step (the Viterbi path).
+        level: credible-region probability (0.9 = smallest set holding >= 90 %).
+        marginals: also return the dense ``(T + 1, N)`` float32 marginals; refused (ValueError)
+            above ``max_dense`` entries, use the summaries instead.
+
+    Memory is ``O(sqrt(T) * N)`` float64 without ``marginals``. Each marginal sums to 1.
+
+    Raises:
+        ImpossibleLogError: as :func:`viterbi`.
+    """
+    hmm = _as_hmm(model, emission)
+    obs = _check_obs(observations)
+    pi = _check_start(start_prob, hmm.n)
+    end = _check_end(end_log, hmm.n)
+    n, T = hmm.n, int(obs.size)
+    p_arr = None if path is None else np.asarray(path, dtype=np.int64)
+    if p_arr is not None and p_arr.shape != (T + 1,):
+        raise ValueError(f"path must have T + 1 = {T + 1} cells, got shape {p_arr.shape}")
+    dense = None
+    if marginals:
+        if (T + 1) * n > max_dense:
+            raise ValueError(
+                f"dense marginals would hold {(T + 1) * n:,} values (> {max_dense:,}); "
+                "use the per-step summaries (marginals=False)"
+            )
+        dense = np.zeros((T + 1, n), dtype=np.float32)
+    used, blk = _plan(hmm, T, start_record)
+    ptr_f, (src, p_f, sym_f) = _stack([hmm.predecessors(r) for r in used], ("src", "p", "sym"))
+    ptr_b, (dst, p_b, sym_b) = _stack([hmm.successors(r) for r in used], ("dst", "p", "sym"))
+    qt = np.ascontiguousarray(hmm.Q.T)
+
+    K = max(1, math.isqrt(T + 1) + (0 if math.isqrt(T + 1) ** 2 == T + 1 else 1))
+    n_ck = T // K + 1
+    store = np.empty((n_ck, n), dtype=np.float64)
+    store[0] = pi
+    buf = np.empty((2, n), dtype=np.float64)
+    buf[0] = pi
+    scales = np.empty(T, dtype=np.float64)
+    dead = _forward_pass(buf, obs, blk, ptr_f, src, p_f, sym_f, qt, K, store, scales)
+    if dead >= 0:
+        raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
+    alpha_T = buf[T % 2].copy()
+    beta_T, log_c_end = _end_beta(alpha_T, end, T)
+    log_lik = float(np.sum(np.log(scales)) + log_c_end)
+
+    summ = _Summaries(T + 1, hmm.chain.grid, level, p_arr, dense)
+    gamma_T = _normalise_rows((alpha_T * beta_T)[None, :])[0]
+    summ.add(T, gamma_T)
+    beta_next = beta_T
+    for k in range(n_ck - 1, -1, -1):
+        s = k * K
+        if s >= T:
+            continue
+        e = min(s + K, T)
+        m = e - s  # states s..e-1
+        alphas = np.empty((m, n), dtype=np.float64)
+        alphas[0] = store[k]
+        if m > 1:
+            buf2 = np.empty((2, n), dtype=np.float64)
+            buf2[0] = store[k]
+            sc = np.empty(m - 1, dtype=np.float64)
+            _forward_pass(buf2, obs[s : e - 1], blk[s : e - 1], ptr_f, src, p_f, sym_f, qt, 1,
+                          alphas, sc)
+        out = np.empty((m + 1, n), dtype=np.float64)
+        out[m] = beta_next
+        _backward_block(out, alphas, obs[s:e], blk[s:e], ptr_b, dst, p_b, sym_b, qt, scales[s:e])
+        gam = _normalise_rows(alphas * out[:m])
+        for i in range(m):
+            summ.add(s + i, gam[i])
+        beta_next = out[0].copy()
+    return Posterior(
+        log_likelihood=log_lik, level=level, map_cells=summ.map_cells, map_prob=summ.map_prob,
+        path_prob=summ.path_prob, credible_cells=summ.cred_n, credible_area_km2=summ.cred_area,
+        final=gamma_T, marginals=dense,
+    )
+
+
+def _end_beta(alpha_T: NDArray[np.float64], end: NDArray[np.float64] | None, T: int
+              ) -> tuple[NDArray[np.float64], float]:
+    """Scaled beta at the last step and ``log c_end = log sum_j alpha_T[j] e(j)``, in log space
+    so that a sharp soft end fix cannot underflow."""
+    if end is None:
+        return np.where(alpha_T > 0, 1.0, 0.0), 0.0
+    alive = alpha_T > 0
+    with np.errstate(divide="ignore"):
+        s = np.where(alive, np.log(np.where(alive, alpha_T, 1.0)) + end, -np.inf)
+    mx = float(s.max())
+    if not np.isfinite(mx):
+        raise ImpossibleLogError(
+            T - 1, "compass log impossible under the model: no cell allowed by the end fix is "
+            f"reachable after the last reading (step {T - 1})"
+        )
+    log_c = mx + float(np.log(np.exp(s - mx).sum()))
+    with np.errstate(over="ignore"):
+        beta = np.where(alive, np.exp(np.minimum(end - log_c, 700.0)), 0.0)
+    return beta, log_c
+
+
+# ----------------------------------------------------------------------------------------------
+# Start distribution and end fix
+# ----------------------------------------------------------------------------------------------
+
+
+def cell_size_m(grid: CellGrid) -> float:
+    """Typical cell size in metres: median of ``sqrt(dx * dy)``."""
+    return float(np.median(np.sqrt(grid.dx * grid.dy)))
+
+
+def _snap(grid: CellGrid, lon: float, lat: float, what: str, max_offset_km: float | None
+          ) -> tuple[int, float, float]:
+    """Nearest water cell of a fix and the fix on the local plane; LogError if too far."""
+    if not (np.isfinite(lon) and np.isfinite(lat)):
+        raise LogError(f"{what} fix must have finite coordinates, got lat={lat}, lon={lon}")
+    cell, dist = grid.locate(np.float64(lon), np.float64(lat))
+    limit_m = (MAX_OFFSET_CELLS * cell_size_m(grid) if max_offset_km is None
+               else 1000.0 * max_offset_km)
+    d = float(dist)
+    if d > limit_m:
+        raise LogError(
+            f"{what} fix (lat {lat:.5f}, lon {lon:.5f}) is {d / 1000:.1f} km from the nearest "
+            f"water cell of the model (limit {limit_m / 1000:.1f} km): it is on land or outside "
+            "the model grid"
+        )
+    x, y = grid.projection.forward(lon, lat)
+    return int(cell), float(x), float(y)
+
+
+def start_distribution(
+    grid: CellGrid,
+    lon: float,
+    lat: float,
+    mode: StartMode | str = "deterministic",
+    *,
+    radius_km: float | None = None,
+    ring: int | None = None,
+    max_offset_km: float | None = None,
+) -> NDArray[np.float64]:
+    """Initial distribution ``(N,)`` float64 for a start fix in degrees.
+
+    ``mode``:
+        ``"deterministic"``: all mass on the water cell nearest the fix.
+        ``"neighbourhood"``: uniform over the cells whose centre lies within ``radius_km`` of the
+            fix (always including the nearest cell), or, with ``ring=k`` (default ``k = 1`` when
+            neither is given), over the cells within ``k`` grid steps of the nearest cell.
+        ``"uniform"``: uniform over all water cells (the fix is still checked).
+
+    Raises:
+        LogError: the fix is more than ``max_offset_km`` (default :data:`MAX_OFFSET_CELLS`
+            cells) from every water cell: on land or outside the grid.
+    """
+    cell, x, y = _snap(grid, lon, lat, "start", max_offset_km)
+    pi = np.zeros(grid.n, dtype=np.float64)
+    if mode == "deterministic":
+        pi[cell] = 1.0
+    elif mode in ("neighbourhood", "neighborhood"):
+        if radius_km is not None and ring is not None:
+            raise ValueError("give either radius_km or ring for a neighbourhood start, not both")
+        if radius_km is not None:
+            if not (np.isfinite(radius_km) and radius_km >= 0):
+                raise ValueError(f"radius_km must be >= 0, got {radius_km}")
+            near = grid.tree.query_ball_point([x, y], 1000.0 * radius_km)
+            pi[np.asarray(near, dtype=np.int64)] = 1.0
+            pi[cell] = 1.0
+        else:
+            k = 1 if ring is None else int(ring)
+            if k < 0:
+                raise ValueError(f"ring must be >= 0, got {ring}")
+            pi[grid.ring(cell, k)] = 1.0
+        pi /= pi.sum()
+    elif mode == "uniform":
+        pi[:] = 1.0 / grid.n
+    else:
+        raise ValueError(
+            f"unknown start mode {mode!r}; choose deterministic, neighbourhood or uniform"
+        )
+    return pi
+
+
+def end_log_weights(
+    grid: CellGrid,
+    lon: float,
+    lat: float,
+    mode: Literal["soft", "hard"] | str = "soft",
+    *,
+    sigma_km: float | None = None,
+    radius_km: float | None = None,
+    max_offset_km: float | None = None,
+) -> NDArray[np.float64]:
+    """Log-weights ``(N,)`` of the final cell given an end fix in degrees.
+
+    ``"soft"``: Gaussian ``-d^2 / (2 sigma^2)`` in the distance ``d`` from the fix to the cell
+    centre (0 at the fix; ``sigma_km`` defaults to one cell size). ``"hard"``: 0 for cells whose
+    centre is within ``radius_km`` (default one cell size) of the fix, and for the nearest cell,
+    ``-inf`` elsewhere. Raises :class:`LogError` when the fix is on land or off the grid.
+    """
+    cell, x, y = _snap(grid, lon, lat, "end", max_offset_km)
+    size_km = cell_size_m(grid) / 1000.0
+    d_m = np.hypot(grid.x - x, grid.y - y)
+    if mode == "soft":
+        sig = size_km if sigma_km is None else float(sigma_km)
+        if not (np.isfinite(sig) and sig > 0):
+            raise ValueError(f"sigma_km must be > 0, got {sigma_km}")
+        return -0.5 * (d_m / (1000.0 * sig)) ** 2
+    if mode == "hard":
+        rad = size_km if radius_km is None else float(radius_km)
+        if not (np.isfinite(rad) and rad >= 0):
+            raise ValueError(f"radius_km must be >= 0, got {radius_km}")
+        w = np.where(d_m <= 1000.0 * rad, 0.0, -np.inf)
+        w[cell] = 0.0
+        return w
+    raise ValueError(f"unknown end mode {mode!r}; choose soft, hard or ignore")
+
+
+def record_for_time(chain: Chain, when: Any) -> int:
+    """Index of the chain record nearest to ``when`` (0 for a frozen chain or unknown times)."""
+    if not chain.time_varying:
+        return 0
+    times = np.asarray(chain.times, dtype="datetime64[s]")
+    if np.any(np.isnat(times)):
+        return 0
+    if hasattr(when, "tzinfo") and when.tzinfo is not None:
+        when = when.astimezone(UTC).replace(tzinfo=None)
+    t = np.datetime64(when, "s")
+    return int(np.argmin(np.abs((times - t).astype(np.int64))))
+
+
+# ----------------------------------------------------------------------------------------------
+# Track and localize
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """A localized drifter track of T + 1 points.
+
+    Attributes:
+        log_id: the log's identifier.
+        times: ``(T + 1,)`` datetime64[s] UTC.
+        cells: ``(T + 1,)`` int64 Viterbi cells.
+        lon, lat: ``(T + 1,)`` float64 degrees of the cell centres.
+        posterior: ``(T + 1,)`` float64 posterior marginal of the Viterbi cell at each step.
+        credible_area_km2: ``(T + 1,)`` float64 area of the smallest region holding
+            ``credible_level`` of the posterior mass.
+        credible_cells: ``(T + 1,)`` int64 number of cells in that region.
+        credible_level: probability of the credible regions (0.9).
+        log_probability: joint log-probability of the Viterbi path (with the end-fix term).
+        log_likelihood: log-likelihood of the readings summed over all paths.
+        regions: per-point region labels (``B_i``, ``B(j)``, ``B(i,j)``) when groups were given.
+        final_region: region label of the last point, when groups were given.
+        absorption: ``(g,)`` float64 probability that the drifter ends in each attractor: the
+            final posterior marginal times ``groups.absorption``; ``None`` without groups.
+        attractor_labels: labels ``B_1..B_g`` matching ``absorption``.
+    """
+
+    log_id: str
+    times: NDArray[np.datetime64]
+    cells: NDArray[np.int64]
+    lon: NDArray[np.float64]
+    lat: NDArray[np.float64]
+    posterior: NDArray[np.float64]
+    credible_area_km2: NDArray[np.float64]
+    credible_cells: NDArray[np.int64]
+    credible_level: float
+    log_probability: float
+    log_likelihood: float
+    regions: tuple[str, ...] | None = None
+    final_region: str | None = None
+    absorption: NDArray[np.float64] | None = None
+    attractor_labels: tuple[str, ...] | None = None
+
+    @property
+    def n_points(self) -> int:
+        return int(self.cells.size)
+
+    def to_geojson(self) -> dict[str, Any]:
+        """RFC 7946 Feature: LineString of ``[lon, lat]`` with per-point properties (arrays
+        aligned with the coordinates, times as ISO 8601 UTC strings in ``datetimes`` as in OGC
+        Moving Features)."""
+        coords = [[float(a), float(b)] for a, b in zip(self.lon, self.lat, strict=True)]
+        props: dict[str, Any] = {
+            "log_id": self.log_id,
+            "datetimes": [_iso(t) for t in self.times],
+            "cells": [int(c) for c in self.cells],
+            "posterior": [float(p) for p in self.posterior],
+            "credible_level": float(self.credible_level),
+            "credible_area_km2": [float(a) for a in self.credible_area_km2],
+            "credible_cells": [int(c) for c in self.credible_cells],
+            "log_probability": float(self.log_probability),
+            "log_likelihood": float(self.log_likelihood),
+            "regions": None if self.regions is None else list(self.regions),
+            "final_region": self.final_region,
+            "absorption": None if self.absorption is None else [float(a) for a in self.absorption],
+            "attractors": None if self.attractor_labels is None else list(self.attractor_labels),
+        }
+        return {"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords},
+                "properties": props}
+
+
+def _iso(t: np.datetime64) -> str:
+    return str(np.datetime_as_string(np.datetime64(t, "s"), unit="s")) + "Z"
+
+
+def _region_labels(groups: Groups, cells: NDArray[np.int64]) -> tuple[str, ...]:
+    uniq, inv = np.unique(cells, return_inverse=True)
+    labels = [groups.label_of(int(c)) for c in uniq]
+    return tuple(labels[i] for i in inv.ravel())
+
+
+def check_interval(chain: Chain, log: CompassLog) -> None:
+    """LogError unless the log's interval equals the chain's time step."""
+    if not math.isclose(log.interval_s, chain.dt, rel_tol=1e-9, abs_tol=1e-6):
+        raise LogError(
+            f"log {log.log_id!r} has readings every {log.interval_s:g} s but the model was built "
+            f"for a {chain.dt:g} s step; build a model with dt = {log.interval_s:g} s"
+        )
+
+
+def localize(
+    model: CompassHMM | Chain,
+    log: CompassLog,
+    *,
+    emission: Emission | None = None,
+    start: StartMode | str | ArrayLike = "deterministic",
+    radius_km: float | None = None,
+    ring: int | None = None,
+    end: EndMode | str = "soft",
+    end_sigma_km: float | None = None,
+    end_radius_km: float | None = None,
+    groups: Groups | None = None,
+    start_record: int | None = None,
+    level: float = 0.9,
+    max_offset_km: float | None = None,
+) -> Track:
+    """Localize a drifter from its compass log: Viterbi track plus posterior summaries.
+
+    Args:
+        model: chain (wrapped with ``emission``) or a prepared :class:`CompassHMM`.
+        log: the compass log; ``log.interval_s`` must equal ``chain.dt``.
+        start: ``"deterministic"``, ``"neighbourhood"`` (``radius_km`` or ``ring``),
+            ``"uniform"`` or an ``(N,)`` vector of initial probabilities.
+        end: with an end fix in the log, ``"soft"`` (Gaussian, ``end_sigma_km``), ``"hard"``
+            (only cells within ``end_radius_km``) or ``"ignore"``.
+        groups: analysis of the chain, for region labels and attractor probabilities.
+        start_record: record of the first interval; default the record nearest to
+            ``log.start_time`` (time-varying chains) or 0.
+        level: credible-region probability.
+        max_offset_km: farthest a fix may lie from water (default 3 cell sizes).
+
+    Raises:
+        LogError: interval mismatch, fix on land or outside the grid, bad options.
+        ImpossibleLogError: the log has zero probability under the model.
+    """
+    hmm = _as_hmm(model, emission)
+    chain = hmm.chain
+    grid = chain.grid
+    check_interval(chain, log)
+    if isinstance(start, str):
+        pi = start_distribution(grid, log.start.lon, log.start.lat, start, radius_km=radius_km,
+                                ring=ring, max_offset_km=max_offset_km)
+    else:
+        pi = _check_start(start, grid.n)
+    end_log = None
+    if log.end is not None and end != "ignore":
+        end_log = end_log_weights(grid, log.end.lon, log.end.lat, end, sigma_km=end_sigma_km,
+                                  radius_km=end_radius_km, max_offset_km=max_offset_km)
+    elif end not in ("soft", "hard", "ignore"):
+        raise ValueError(f"unknown end mode {end!r}; choose soft, hard or ignore")
+    rec = record_for_time(chain, log.start_time) if start_record is None else int(start_record)
+    obs = log.observations
+    vit = viterbi(hmm, obs, pi, end_log=end_log, start_record=rec)
+    post = forward_backward(hmm, obs, pi, end_log=end_log, start_record=rec, path=vit.path,
+                            level=level)
+    assert post.path_prob is not None
+    regions = final_region = absorption = labels = None
+    if groups is not None:
+        if groups.attractor.size != grid.n:
+            raise ValueError(f"groups cover {groups.attractor.size} cells, the chain {grid.n}")
+        regions = _region_labels(groups, vit.path)
+        final_region = regions[-1]
+        labels = tuple(f"B_{i + 1}" for i in range(groups.n_attractors))
+        if groups.absorption is not None:
+            absorption = post.final @ groups.absorption
+    return Track(
+        log_id=log.log_id,
+        times=log.times.astype("datetime64[s]"),
+        cells=vit.path,
+        lon=grid.lon[vit.path].astype(np.float64),
+        lat=grid.lat[vit.path].astype(np.float64),
+        posterior=post.path_prob,
+        credible_area_km2=post.credible_area_km2,
+        credible_cells=post.credible_cells,
+        credible_level=level,
+        log_probability=vit.log_probability,
+        log_likelihood=post.log_likelihood,
+        regions=regions,
+        final_region=final_region,
+        absorption=absorption,
+        attractor_labels=labels,
+    )
