@@ -159,19 +159,40 @@ def _propagate_bits(
     return bits
 
 
-def condensation(P: sp.csr_matrix) -> tuple[int, NDArray[np.int64], sp.csr_matrix]:
-    """SCC labels of P's graph and the condensation DAG as a boolean CSR (no self loops)."""
+@numba.njit(cache=True)
+def _dag_edges(
+    n_scc: int, indptr: NDArray[np.int32], indices: NDArray[np.int32], labels: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """CSR (indptr, indices) of the condensation DAG: one entry per cross-SCC edge of P
+    (duplicates kept; every consumer below tolerates them)."""
+    n = indptr.size - 1
+    count = np.zeros(n_scc + 1, dtype=np.int64)
+    for i in range(n):
+        a = labels[i]
+        for e in range(indptr[i], indptr[i + 1]):
+            if labels[indices[e]] != a:
+                count[a + 1] += 1
+    for s in range(n_scc):
+        count[s + 1] += count[s]
+    out = np.empty(count[n_scc], dtype=np.int64)
+    fill = count[:-1].copy()
+    for i in range(n):
+        a = labels[i]
+        for e in range(indptr[i], indptr[i + 1]):
+            b = labels[indices[e]]
+            if b != a:
+                out[fill[a]] = b
+                fill[a] += 1
+    return count, out
+
+
+def condensation(P: sp.csr_matrix) -> tuple[int, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """SCC labels of P's graph and the condensation DAG as CSR ``(indptr, indices)`` (no self
+    loops; an SCC with no out-edge is closed)."""
     n_scc, labels = connected_components(P, directed=True, connection="strong")
     labels = labels.astype(np.int64)
-    coo = P.tocoo()
-    a = labels[coo.row]
-    b = labels[coo.col]
-    cross = a != b
-    dag = sp.csr_matrix(
-        (np.ones(int(cross.sum()), dtype=np.int8), (a[cross], b[cross])), shape=(n_scc, n_scc)
-    )
-    dag.sum_duplicates()
-    return n_scc, labels, dag
+    dag_ptr, dag_idx = _dag_edges(int(n_scc), P.indptr.astype(np.int32), P.indices.astype(np.int32), labels)
+    return int(n_scc), labels, dag_ptr, dag_idx
 
 
 def analyze(P: sp.csr_matrix, absorption: bool = True) -> Groups:
@@ -181,10 +202,10 @@ def analyze(P: sp.csr_matrix, absorption: bool = True) -> Groups:
         P: row-stochastic sparse matrix (only its nonzero pattern matters for the classes).
         absorption: also compute absorption probabilities and expected time to absorption.
     """
-    P = sp.csr_matrix(P)
+    P = P if sp.isspmatrix_csr(P) or isinstance(P, sp.csr_array) else sp.csr_matrix(P)
     n = P.shape[0]
-    n_scc, labels, dag = condensation(P)
-    closed = np.diff(dag.indptr) == 0
+    n_scc, labels, dag_ptr, dag_idx = condensation(P)
+    closed = np.diff(dag_ptr) == 0
     closed_ids = np.flatnonzero(closed)
     sizes = np.bincount(labels, minlength=n_scc)
     # number attractors by decreasing size, ties by first cell
@@ -196,10 +217,10 @@ def analyze(P: sp.csr_matrix, absorption: bool = True) -> Groups:
     own_bit = np.full(n_scc, -1, dtype=np.int64)
     own_bit[closed_ids] = np.arange(g, dtype=np.int64)
     words = max(1, (g + 63) // 64)
-    order = _topological_order(n_scc, dag.indptr.astype(np.int64), dag.indices.astype(np.int64))
+    order = _topological_order(n_scc, dag_ptr, dag_idx)
     if order.size != n_scc:
         raise RuntimeError("condensation graph has a cycle; SCC labelling is inconsistent")
-    bits_scc = _propagate_bits(order, dag.indptr.astype(np.int64), dag.indices.astype(np.int64), own_bit, words)
+    bits_scc = _propagate_bits(order, dag_ptr, dag_idx, own_bit, words)
     attractor = own_bit[labels].astype(np.int32)
     domiciles = bits_scc[labels]
 
@@ -207,7 +228,11 @@ def analyze(P: sp.csr_matrix, absorption: bool = True) -> Groups:
     group = np.full(n, -1, dtype=np.int32)
     tgroups: list[TransientGroup] = []
     if transient.any():
-        uniq, inv, counts = np.unique(domiciles[transient], axis=0, return_inverse=True, return_counts=True)
+        if words == 1:  # 1-D unique is far cheaper than the row-wise one
+            u1, inv, counts = np.unique(domiciles[transient, 0], return_inverse=True, return_counts=True)
+            uniq = u1[:, None]
+        else:
+            uniq, inv, counts = np.unique(domiciles[transient], axis=0, return_inverse=True, return_counts=True)
         doms = [tuple(_bits_to_list(row)) for row in uniq]
         # order: single-domicile groups first, then by domicile tuple
         key = sorted(range(len(doms)), key=lambda i: (len(doms[i]), doms[i]))

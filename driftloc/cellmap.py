@@ -170,6 +170,22 @@ def _uniform_rows(neigh: NDArray[np.int64], rows: NDArray[np.int64]) -> tuple[ND
     return r_idx, c_idx, w
 
 
+def _distinct_images(images: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Collapse the ``(N, m)`` sample images to distinct (source, image) pairs with weights
+    (fraction of the source's samples landing there), so the uncertainty spread is built once per
+    distinct image instead of once per sample."""
+    n, m = images.shape
+    src = np.repeat(np.arange(n, dtype=np.int64), m)
+    if m == 1:
+        return src, images.ravel(), np.ones(n, dtype=np.float64)
+    img = np.sort(images, axis=1).ravel()
+    first = np.ones(img.size, dtype=bool)
+    first[1:] = (img[1:] != img[:-1]) | (src[1:] != src[:-1])
+    starts = np.flatnonzero(first)
+    counts = np.diff(np.append(starts, img.size))
+    return src[starts], img[starts], counts.astype(np.float64) / m
+
+
 def transition_matrix(
     grid: CellGrid,
     images: NDArray[np.int64],
@@ -190,12 +206,10 @@ def transition_matrix(
         raise ValueError(f"unknown boundary rule {boundary!r}; choose one of {BOUNDARIES}")
     n, m = images.shape
     neigh = grid.neighbours
-    src = np.repeat(np.arange(n, dtype=np.int64), m)
-    img = images.ravel()
-    w0 = 1.0 / m
+    src, img, w_img = _distinct_images(images)
     parts_r = [src]
     parts_c = [img]
-    parts_w = [np.full(src.size, r * w0)]
+    parts_w = [r * w_img]
     if r < 1.0:
         # uncertainty set: neighbours of the source (literal rule) or of the image, image excluded
         centre = src if rule == "neighbors" else img
@@ -205,10 +219,10 @@ def transition_matrix(
         lonely = cnt == 0  # no other candidate: the mass stays on the image
         rr = np.repeat(src, cnt)
         cc = cand[ok]
-        ww = np.repeat((1.0 - r) * w0 / np.maximum(cnt, 1), cnt)
+        ww = np.repeat((1.0 - r) * w_img / np.maximum(cnt, 1), cnt)
         parts_r += [rr, src[lonely]]
         parts_c += [cc, img[lonely]]
-        parts_w += [ww, np.full(int(lonely.sum()), (1.0 - r) * w0)]
+        parts_w += [ww, (1.0 - r) * w_img[lonely]]
     rows = np.concatenate(parts_r)
     cols = np.concatenate(parts_c)
     vals = np.concatenate(parts_w)

@@ -97,6 +97,8 @@ def two_sinks(ny: int = 21, nx: int = 29, speed: float = 0.1, cell_m: float = 10
 
 def multi_sinks(ny: int, nx: int, spacing: int = 50, speed: float = 0.1, cell_m: float = 1000.0) -> Layer:
     """A square lattice of sinks every ``spacing`` cells (about (ny/spacing)*(nx/spacing) attractors)."""
+    if spacing < 2 or spacing > min(ny, nx):
+        raise ValueError(f"spacing must be between 2 and the grid size {min(ny, nx)}, got {spacing}")
     x, y = _xy(ny, nx, cell_m)
     cy = (np.arange(spacing / 2, ny, spacing) - (ny - 1) / 2) * cell_m
     cx = (np.arange(spacing / 2, nx, spacing) - (nx - 1) / 2) * cell_m

@@ -1,0 +1,83 @@
+"""One function that turns a ROMS file into a saved model: read, map, analyse, save.
+
+The CLI (``driftloc build``), the demo and the service's rebuild jobs all call
+:func:`build_model`, so a model built by any of them is the same artifact.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from collections.abc import Callable
+from pathlib import Path
+
+from driftloc.analysis import analyze
+from driftloc.cellmap import build_chain
+from driftloc.model import Model, make_model, save_model, sha256_file
+from driftloc.roms import TimeLike, read_layer
+
+Log = Callable[[str], None]
+
+
+def default_name(roms: str | os.PathLike[str], depth: float) -> str:
+    """``<file stem>-<depth>m``, e.g. ``WCOFS_subset-0m``."""
+    return f"{Path(roms).stem}-{depth:g}m"
+
+
+def build_model(
+    roms: str | os.PathLike[str],
+    *,
+    out: str | os.PathLike[str],
+    depth: float = 0.0,
+    time: TimeLike | None = None,
+    dt: float = 43200.0,
+    r: float = 0.8,
+    rule: str = "sampling",
+    boundary: str = "flow",
+    samples: int = 3,
+    littoral: int = 1,
+    time_varying: bool = False,
+    validity_s: float = 86400.0,
+    name: str | None = None,
+    log: Log | None = None,
+) -> Model:
+    """Build, analyse and save the model of one ROMS file at one depth.
+
+    Args:
+        roms: ROMS NetCDF file.
+        out: model directory to write (replaced atomically if it exists).
+        depth: layer depth in metres (positive down).
+        time: record to use (nearest); ``None`` = the first record, or all for ``time_varying``.
+        dt: time step in seconds (the compass interval of the logs the model serves).
+        r, rule, boundary, samples, littoral: cell-mapping parameters (see ``driftloc.cellmap``).
+        time_varying: one transition matrix per record.
+        validity_s: seconds after the last record the model stays valid.
+        name: model name (default :func:`default_name`).
+        log: receives one progress line per stage.
+    """
+    say = log or (lambda _msg: None)
+    t0 = _time.perf_counter()
+
+    def stage(msg: str) -> None:
+        say(f"[{_time.perf_counter() - t0:6.1f} s] {msg}")
+
+    stage(f"reading {roms} at {depth:g} m")
+    layer = read_layer(roms, depth=depth, time=None if time_varying else time)
+    if not time_varying and time is None:
+        layer = layer.select_record(0)
+    stage(f"grid {layer.shape[0]}x{layer.shape[1]}, {layer.n_records} record(s) from {layer.times[0]}")
+    chain = build_chain(
+        layer, dt=dt, r=r, rule=rule, boundary=boundary, samples=samples, littoral=littoral,
+        time_varying=time_varying,
+        progress=(lambda done, total: stage(f"transition matrix {done}/{total}")),
+    )
+    stage(f"{chain.n} water cells, {chain.P[0].nnz} transitions; analysing")
+    groups = analyze(chain.P[0])
+    stage(f"{groups.n_attractors} attractors, {len(groups.transient_groups)} transient groups; saving")
+    model = make_model(
+        chain, name=name or default_name(roms, depth), source=str(Path(roms).name),
+        source_sha256=sha256_file(roms), littoral=littoral, validity_s=validity_s, groups=groups,
+    )
+    saved = save_model(model, out)
+    stage(f"model written to {saved.path} (checksum {saved.checksum[:12] if saved.checksum else '?'})")
+    return saved

@@ -1,0 +1,128 @@
+"""Command line: ``driftloc build | analyze | localize | evaluate | plot | demo``.
+
+Errors a user can cause (bad files, bad logs, corrupt models) print one line naming the problem
+and exit with status 2; progress goes to stderr, results to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+from driftloc.errors import DriftlocError
+
+
+def _eprint(*args: object) -> None:
+    print(*args, file=sys.stderr, flush=True)
+
+
+def _progress_bar(label: str):
+    """A ``progress(done, total)`` callback printing to stderr."""
+    start = time.perf_counter()
+
+    def report(done: int, total: int) -> None:
+        _eprint(f"  {label}: {done}/{total} ({time.perf_counter() - start:.1f} s)")
+
+    return report
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from driftloc.build import build_model
+
+    model = build_model(
+        args.roms, depth=args.depth, time=args.time, dt=args.dt, r=args.r, rule=args.rule,
+        boundary=args.boundary, samples=args.samples, littoral=args.littoral,
+        time_varying=args.time_varying, validity_s=args.validity_hours * 3600.0,
+        out=args.out, name=args.name, log=_eprint,
+    )
+    print(json.dumps({"path": str(model.path), "checksum": model.checksum, **model.groups.summary()}, indent=None if args.json else 2))
+    return 0
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from driftloc.model import load_model
+
+    model = load_model(args.model)
+    summary = model.summary()
+    if args.plot:
+        from driftloc.plot import plot_regions
+
+        plot_regions(model.chain.grid, model.groups, args.plot, title=f"{model.meta.name}: flow regions at {model.meta.depth:g} m, dt {model.meta.dt / 3600:g} h")
+        summary["plot"] = str(args.plot)
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    meta = model.meta
+    print(f"model {meta.name} ({model.path})")
+    print(f"  depth {meta.depth:g} m, dt {meta.dt:g} s, r {meta.r:g}, rule {meta.rule} (k={meta.samples}), boundary {meta.boundary}, littoral {meta.littoral}")
+    print(f"  {meta.n_cells} water cells on a {meta.grid_shape[0]}x{meta.grid_shape[1]} grid, valid {meta.valid_from} .. {meta.valid_to}")
+    print(f"  {len(summary['attractors'])} attractors, {len(summary['transient_groups'])} transient groups, {summary['transient_cells']} transient cells")
+    for a in summary["attractors"]:
+        print(f"    {a['label']:>10}  attractor  {a['cells']:>7} cells")
+    for t in summary["transient_groups"]:
+        print(f"    {t['label']:>10}  {t['kind']:<9}  {t['cells']:>7} cells")
+    if args.plot:
+        print(f"  map written to {args.plot}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="driftloc", description="Localize underwater drifters from compass logs and ROMS currents.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    b = sub.add_parser("build", help="build a model (cell-mapping chain + analysis) from a ROMS file")
+    b.add_argument("--roms", required=True, help="ROMS NetCDF file (history, average or forecast)")
+    b.add_argument("--depth", type=float, default=0.0, help="layer depth in metres, positive down (default 0 = surface)")
+    b.add_argument("--time", default=None, help="ISO time of the record to use (nearest); default: first record")
+    b.add_argument("--dt", type=float, default=43200.0, help="time step in seconds = compass log interval (default 43200)")
+    b.add_argument("--r", type=float, default=0.8, help="probability of the perfect motion (default 0.8)")
+    b.add_argument("--rule", default="sampling", choices=["sampling", "image", "neighbors"], help="uncertainty-set rule (default sampling)")
+    b.add_argument("--boundary", default="flow", choices=["flow", "uniform"], help="boundary-cell rule (default flow)")
+    b.add_argument("--samples", type=int, default=3, help="k of k x k sample points per cell (sampling rule; default 3)")
+    b.add_argument("--littoral", type=int, default=1, help="cells of littoral band excluded next to land (default 1)")
+    b.add_argument("--time-varying", action="store_true", help="one transition matrix per record (inhomogeneous chain)")
+    b.add_argument("--validity-hours", type=float, default=24.0, help="hours after the last record the model stays valid (default 24)")
+    b.add_argument("--name", default=None, help="model name (default: from the file name and depth)")
+    b.add_argument("--out", required=True, help="output model directory")
+    b.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    b.set_defaults(func=cmd_build)
+
+    a = sub.add_parser("analyze", help="print the attractor / transient-group summary of a model")
+    a.add_argument("model", help="model directory")
+    a.add_argument("--json", action="store_true", help="one JSON object with 'attractors' and 'transient_groups'")
+    a.add_argument("--plot", default=None, help="write a PNG map of the flow regions")
+    a.set_defaults(func=cmd_analyze)
+
+    for module in ("driftloc.localize_cli", "driftloc.evaluate", "driftloc.demo"):
+        try:
+            mod = __import__(module, fromlist=["add_cli"])
+        except ImportError as exc:  # a module not importable is a broken install: say so
+            if exc.name != module:
+                raise
+            continue
+        mod.add_cli(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except DriftlocError as exc:
+        _eprint(f"driftloc {args.command}: error: {exc}")
+        return 2
+    except FileNotFoundError as exc:
+        _eprint(f"driftloc {args.command}: error: {exc}")
+        return 2
+    except KeyboardInterrupt:
+        _eprint("interrupted")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
+

@@ -1,0 +1,126 @@
+"""Static maps (PNG, matplotlib, no map tiles): flow regions and tracks.
+
+The coastline is the model's own exclusion mask (land and littoral band), drawn in tan.
+Attractors are saturated colours, their domains of attraction light tints of the same colour,
+boundary regions grey (darker the more domiciles).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from driftloc.analysis import Groups  # noqa: E402
+from driftloc.cells import CellGrid  # noqa: E402
+
+LAND_RGB = (0.86, 0.80, 0.66)
+_PALETTE = plt.get_cmap("tab10")
+
+
+def region_colours(grid: CellGrid, groups: Groups) -> tuple[NDArray[np.float64], list[Patch]]:
+    """``(ny, nx, 4)`` RGBA image of the regions, and legend handles."""
+    ny, nx = grid.shape
+    rgba = np.zeros((ny * nx, 4))
+    rgba[:, :3] = LAND_RGB
+    rgba[:, 3] = 1.0
+    cell_rgba = np.zeros((grid.n, 4))
+    cell_rgba[:, 3] = 1.0
+    handles: list[Patch] = []
+    g = groups.n_attractors
+    base = np.array([_PALETTE(i % 10)[:3] for i in range(max(g, 1))])
+    att = groups.attractor >= 0
+    cell_rgba[att, :3] = base[groups.attractor[att]]
+    for t_idx, tg in enumerate(groups.transient_groups):
+        sel = groups.group == t_idx
+        if len(tg.domiciles) == 1:
+            cell_rgba[sel, :3] = 0.35 * base[tg.domiciles[0]] + 0.65
+        else:
+            shade = max(0.35, 0.8 - 0.1 * len(tg.domiciles))
+            cell_rgba[sel, :3] = shade
+    rgba[grid.index] = cell_rgba
+    shown = min(g, 10)
+    for i in range(shown):
+        handles.append(Patch(color=base[i], label=f"attractor B_{i + 1} ({int(groups.attractor_sizes[i])} cells)"))
+    for i in range(min(g, 3)):
+        handles.append(Patch(color=0.35 * base[i] + 0.65, label=f"domain B({i + 1})"))
+    if any(len(t.domiciles) > 1 for t in groups.transient_groups):
+        handles.append(Patch(color=(0.6, 0.6, 0.6), label="boundary region B(i,j,..)"))
+    handles.append(Patch(color=LAND_RGB, label="land / littoral"))
+    return rgba.reshape(ny, nx, 4), handles
+
+
+def _grid_lonlat(grid: CellGrid) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Full ``(ny, nx)`` lon/lat of the grid, inverse-projected where only water is known."""
+    ny, nx = grid.shape
+    # fit x, y as bilinear functions of the grid indices from the water cells (exact for regular
+    # grids, a close fill for curvilinear ones where excluded cells have no stored position)
+    A = np.column_stack([np.ones(grid.n), grid.iy, grid.ix, grid.iy * grid.ix])
+    cx, *_ = np.linalg.lstsq(A, grid.x, rcond=None)
+    cy, *_ = np.linalg.lstsq(A, grid.y, rcond=None)
+    jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
+    B = np.stack([np.ones_like(ii), ii, jj, ii * jj], axis=-1).astype(np.float64)
+    x = B @ cx
+    y = B @ cy
+    x.ravel()[grid.index] = grid.x
+    y.ravel()[grid.index] = grid.y
+    lon, lat = grid.projection.inverse(x, y)
+    return lon, lat
+
+
+def plot_regions(
+    grid: CellGrid,
+    groups: Groups,
+    path: str | os.PathLike[str],
+    title: str = "",
+    tracks: Sequence[tuple[str, NDArray[np.float64], NDArray[np.float64]]] = (),
+) -> str:
+    """Write a PNG map of attractors, domains and boundary regions; optional ``tracks`` as
+    ``(label, lon, lat)`` lines drawn on top. Returns the path."""
+    rgba, handles = region_colours(grid, groups)
+    lon, lat = _grid_lonlat(grid)
+    with_absorption = groups.absorption is not None and groups.n_attractors > 1
+    fig, axes = plt.subplots(1, 2 if with_absorption else 1, figsize=(13 if with_absorption else 7, 8), dpi=110, squeeze=False)
+    ax = axes[0, 0]
+    colours, index = np.unique(rgba.reshape(-1, 4), axis=0, return_inverse=True)
+    ax.pcolormesh(
+        lon, lat, index.reshape(grid.shape), cmap=ListedColormap(colours), vmin=-0.5,
+        vmax=len(colours) - 0.5, shading="nearest",
+    )
+    styles = ["-", "--", ":", "-."]
+    for k, (label, tlon, tlat) in enumerate(tracks):
+        ax.plot(tlon, tlat, styles[k % 4], lw=1.8, label=label, color=("k", "tab:red", "tab:blue", "tab:green")[k % 4])
+        ax.plot(tlon[:1], tlat[:1], "o", color="k", ms=4)
+    ax.set_xlabel("longitude (degrees east)")
+    ax.set_ylabel("latitude (degrees north)")
+    ax.set_aspect(1.0 / np.cos(np.deg2rad(np.mean(grid.lat))))
+    ax.set_title(title or f"Flow regions: {groups.n_attractors} attractors, {len(groups.transient_groups)} transient groups")
+    if tracks:
+        handles = handles + ax.get_legend_handles_labels()[0]
+    ax.legend(handles=handles, loc="lower left", fontsize=7, framealpha=0.9)
+    if with_absorption:
+        _plot_absorption(axes[0, 1], grid, groups, lon, lat)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return str(path)
+
+
+def _plot_absorption(ax: plt.Axes, grid: CellGrid, groups: Groups, lon: NDArray[np.float64], lat: NDArray[np.float64]) -> None:
+    """Probability of ending in attractor B_1 (the largest) per cell; land masked."""
+    assert groups.absorption is not None
+    p1 = grid.to_grid(groups.absorption[:, 0].toarray().ravel())
+    mesh = ax.pcolormesh(lon, lat, np.ma.masked_invalid(p1), cmap="RdBu_r", vmin=0, vmax=1, shading="nearest")
+    ax.set_facecolor(LAND_RGB)
+    ax.set_aspect(1.0 / np.cos(np.deg2rad(np.mean(grid.lat))))
+    ax.set_xlabel("longitude (degrees east)")
+    ax.set_title("Absorption probability into B_1")
+    plt.colorbar(mesh, ax=ax, shrink=0.7, label="P(end in B_1)")

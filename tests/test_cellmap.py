@@ -1,0 +1,94 @@
+"""Cell mapping: perfect images, row sums (property-based), rules and boundary handling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from driftloc import fields
+from driftloc.cellmap import RULES, build_chain, grid_from_layer, perfect_images
+from driftloc.analysis import analyze
+
+
+def test_perfect_image_of_uniform_drift_is_the_shifted_cell():
+    layer = fields.uniform_drift(ny=10, nx=20, u=0.5, v=0.0, cell_m=1000.0)
+    grid = grid_from_layer(layer, littoral=0)
+    img = perfect_images(grid, layer, 0, dt=4000.0)[:, 0]  # 2 km east = 2 cells
+    ix_img = grid.ix[img]
+    expected = np.minimum(grid.ix + 2, 19)
+    assert (ix_img == expected).all()
+    assert (grid.iy[img] == grid.iy).all()
+
+
+def test_curvilinear_nearest_cell_uses_metres(wcofs_layer):
+    grid = grid_from_layer(wcofs_layer)
+    img = perfect_images(grid, wcofs_layer, 0, dt=1.0)[:, 0]  # 1 s: no cell moves
+    assert (img == np.arange(grid.n)).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    r=st.floats(0.0, 1.0),
+    rule=st.sampled_from(RULES),
+    boundary=st.sampled_from(["flow", "uniform"]),
+    samples=st.integers(1, 4),
+    dt=st.floats(60.0, 86400.0),
+)
+def test_rows_sum_to_one(seed, r, rule, boundary, samples, dt):
+    rng = np.random.default_rng(seed)
+    ny, nx = rng.integers(3, 12, size=2)
+    u = rng.normal(0, 0.3, (ny, nx))
+    v = rng.normal(0, 0.3, (ny, nx))
+    land = rng.random((ny, nx)) < 0.2
+    land[0, 0] = False
+    layer = fields.regular_layer(u, v, 2000.0, land=land)
+    chain = build_chain(layer, dt=dt, r=r, rule=rule, boundary=boundary, samples=samples, littoral=0)
+    P = chain.P[0]
+    assert P.shape == (chain.n, chain.n)
+    np.testing.assert_allclose(np.asarray(P.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+    assert (P.data >= 0).all()
+    # only neighbours of the source (literal) or of images can be reached: at most 9 * samples^2
+    assert np.diff(P.indptr).max() <= 9 * samples**2 + 9
+
+
+def test_literal_rule_merges_every_water_body_into_one_class(wcofs_layer):
+    chain = build_chain(wcofs_layer, dt=43200, rule="neighbors")
+    g = analyze(chain.P[0])
+    assert g.n_attractors == 1 and not g.transient_groups
+
+
+def test_default_rule_keeps_structure_on_the_real_sample(wcofs_chain):
+    g = analyze(wcofs_chain.P[0])
+    assert g.n_attractors >= 2
+    assert any(t.kind == "boundary" for t in g.transient_groups)
+
+
+def test_uniform_boundary_rule_spreads_boundary_cells():
+    layer = fields.uniform_drift(ny=6, nx=6, u=0.3)
+    chain = build_chain(layer, dt=3600, boundary="uniform", littoral=0)
+    grid = chain.grid
+    P = chain.P[0].toarray()
+    corner = grid.id_map[0, 0]
+    # a corner touches 3 water cells and itself: 1/4 each
+    np.testing.assert_allclose(np.sort(P[corner][P[corner] > 0]), [0.25] * 4)
+
+
+def test_time_varying_chain_has_one_matrix_per_record():
+    layer = fields.double_gyre(n_records=3, eps=0.3, period_s=6 * 3600.0, record_s=3600.0)
+    chain = build_chain(layer, dt=3600, time_varying=True, littoral=0)
+    assert len(chain.P) == 3 and chain.time_varying
+    assert (chain.P[0] != chain.P[1]).nnz > 0
+    assert chain.transition(5, start_record=1) is chain.P[2]
+
+
+def test_bad_parameters_are_rejected():
+    layer = fields.uniform_drift()
+    with pytest.raises(ValueError, match="dt"):
+        build_chain(layer, dt=0)
+    with pytest.raises(ValueError, match="r must be"):
+        build_chain(layer, dt=60, r=1.5)
+    with pytest.raises(ValueError, match="unknown rule"):
+        build_chain(layer, dt=60, rule="magic")

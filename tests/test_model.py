@@ -1,0 +1,80 @@
+"""Model artifacts: round trip, checksums, tampering and version checks."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from driftloc.errors import ModelError
+from driftloc.model import load_model, read_meta, save_model
+
+
+def test_round_trip_keeps_chain_and_analysis(wcofs_model):
+    loaded = load_model(wcofs_model.path)
+    assert loaded.checksum == wcofs_model.checksum
+    assert loaded.meta == wcofs_model.meta
+    assert (loaded.chain.P[0] != wcofs_model.chain.P[0]).nnz == 0
+    np.testing.assert_array_equal(loaded.chain.grid.index, wcofs_model.chain.grid.index)
+    np.testing.assert_array_equal(loaded.groups.attractor, wcofs_model.groups.attractor)
+    assert loaded.groups.transient_groups == wcofs_model.groups.transient_groups
+    assert (loaded.groups.absorption != wcofs_model.groups.absorption).nnz == 0
+    assert loaded.groups.summary() == wcofs_model.groups.summary()
+    meta = loaded.meta
+    assert meta.depth == 0.0 and meta.dt == 43200.0 and meta.rule == "sampling"
+    assert meta.valid_from == "2024-10-17T01:00:00Z"
+    assert meta.covers(-124.5, 44.5) and not meta.covers(-118.0, 33.6)
+
+
+def test_corrupt_or_tampered_files_are_refused(wcofs_model, tmp_path):
+    for victim in ("P_000.npz", "cells.nc", "absorption.npz"):
+        copy = tmp_path / victim
+        shutil.copytree(wcofs_model.path, copy)
+        data = bytearray((copy / victim).read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        (copy / victim).write_bytes(bytes(data))
+        with pytest.raises(ModelError, match=f"checksum mismatch for {victim}"):
+            load_model(copy)
+
+
+def test_registry_checksum_pins_metadata(wcofs_model, tmp_path):
+    copy = tmp_path / "m"
+    shutil.copytree(wcofs_model.path, copy)
+    doc = json.loads((copy / "model.json").read_text())
+    doc["meta"]["r"] = 0.99
+    (copy / "model.json").write_text(json.dumps(doc))
+    load_model(copy)  # self-consistent files still load ...
+    with pytest.raises(ModelError, match="differs from the registered"):
+        load_model(copy, expected_checksum=wcofs_model.checksum)  # ... but not as the registered model
+
+
+def test_incompatible_or_missing(wcofs_model, tmp_path):
+    copy = tmp_path / "m"
+    shutil.copytree(wcofs_model.path, copy)
+    doc = json.loads((copy / "model.json").read_text())
+    doc["format_version"] = 999
+    (copy / "model.json").write_text(json.dumps(doc))
+    with pytest.raises(ModelError, match="format version 999"):
+        read_meta(copy)
+    with pytest.raises(ModelError, match="not a driftloc model"):
+        load_model(tmp_path / "nothing")
+    (copy / "model.json").write_text("{not json")
+    with pytest.raises(ModelError, match="unreadable"):
+        load_model(copy)
+    shutil.rmtree(copy)
+    shutil.copytree(wcofs_model.path, copy)
+    (copy / "P_000.npz").unlink()
+    with pytest.raises(ModelError, match="missing file P_000.npz"):
+        load_model(copy)
+
+
+def test_save_replaces_atomically(wcofs_model, tmp_path):
+    out = tmp_path / "m"
+    first = save_model(wcofs_model, out)
+    second = save_model(wcofs_model, out)
+    assert load_model(out).checksum == second.checksum
+    assert first.path == second.path
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name != "m"]
+    assert leftovers == []
