@@ -1,0 +1,192 @@
+"""ORM tables of the fleet service (SQLAlchemy 2.x typed declarative mapping).
+
+The schema is created and changed only by the Alembic migrations in ``migrations/``; a test
+checks that autogenerate finds no difference between these classes and the migrations.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from enum import StrEnum
+from typing import Any
+
+from sqlalchemy import (
+    BigInteger,
+    CheckConstraint,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import Mapped, mapped_column
+
+from driftloc.log import LOG_ID_MAX_LENGTH
+from service.db import Base, JSONType, UTCDateTime, utcnow
+
+#: auto-increment primary key: BIGINT on PostgreSQL, INTEGER (the rowid) on SQLite
+BigId = BigInteger().with_variant(Integer(), "sqlite")
+
+ID_LENGTH = LOG_ID_MAX_LENGTH
+
+
+def _in(column: str, values: type[StrEnum]) -> str:
+    return f"{column} IN ({', '.join(repr(v.value) for v in values)})"
+
+
+class LogStatus(StrEnum):
+    received = "received"  #: stored, not yet processed (or being processed)
+    done = "done"  #: track and region stored
+    unmatched = "unmatched"  #: no model covers its region, depth or date (reprocess later)
+    failed = "failed"  #: the model rejects the log (e.g. start on land, impossible log)
+
+
+class ModelStatus(StrEnum):
+    active = "active"
+    inactive = "inactive"
+
+
+class JobState(StrEnum):
+    queued = "queued"
+    running = "running"
+    done = "done"
+    failed = "failed"
+
+
+class Drifter(Base):
+    """A drifter and its last known position (updated when a newer track ends later)."""
+
+    __tablename__ = "drifters"
+
+    id: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    last_time: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    last_lat: Mapped[float | None] = mapped_column(Float)
+    last_lon: Mapped[float | None] = mapped_column(Float)
+    last_cell: Mapped[int | None] = mapped_column(Integer)
+    last_region_label: Mapped[str | None] = mapped_column(String(64))
+    last_region_kind: Mapped[str | None] = mapped_column(String(16))
+    last_log_id: Mapped[str | None] = mapped_column(String(ID_LENGTH))
+
+
+class ModelRecord(Base):
+    """A registered model artifact: where and when it applies and where it lives on disk."""
+
+    __tablename__ = "models"
+    __table_args__ = (
+        CheckConstraint(_in("status", ModelStatus), name="status"),
+        Index(None, "status", "depth"),
+    )
+
+    id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    depth: Mapped[float] = mapped_column(Float)
+    dt: Mapped[float] = mapped_column(Float)
+    r: Mapped[float] = mapped_column(Float)
+    rule: Mapped[str] = mapped_column(String(32))
+    boundary: Mapped[str] = mapped_column(String(32))
+    lon_min: Mapped[float] = mapped_column(Float)
+    lat_min: Mapped[float] = mapped_column(Float)
+    lon_max: Mapped[float] = mapped_column(Float)
+    lat_max: Mapped[float] = mapped_column(Float)
+    valid_from: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    valid_to: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    n_cells: Mapped[int] = mapped_column(Integer)
+    time_varying: Mapped[bool] = mapped_column()
+    artifact_path: Mapped[str] = mapped_column(Text)
+    checksum: Mapped[str] = mapped_column(String(64))
+    status: Mapped[str] = mapped_column(String(16), default=ModelStatus.active)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    registered_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    summary: Mapped[dict[str, Any]] = mapped_column(JSONType)
+
+
+class Log(Base):
+    """A compass log as received (verbatim), its processing status and result."""
+
+    __tablename__ = "logs"
+    __table_args__ = (
+        UniqueConstraint("drifter_id", "log_id"),
+        CheckConstraint(_in("status", LogStatus), name="status"),
+        Index(None, "drifter_id", "start_time"),
+        Index(None, "status"),
+    )
+
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    drifter_id: Mapped[str] = mapped_column(ForeignKey("drifters.id", ondelete="CASCADE"))
+    log_id: Mapped[str] = mapped_column(String(ID_LENGTH))
+    content_sha256: Mapped[str] = mapped_column(String(64))
+    raw: Mapped[str] = mapped_column(Text)
+    received_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    start_time: Mapped[datetime] = mapped_column(UTCDateTime())
+    interval_s: Mapped[float] = mapped_column(Float)
+    depth_m: Mapped[float] = mapped_column(Float)
+    n_steps: Mapped[int] = mapped_column(Integer)
+    start_lat: Mapped[float] = mapped_column(Float)
+    start_lon: Mapped[float] = mapped_column(Float)
+    status: Mapped[str] = mapped_column(String(16), default=LogStatus.received)
+    lease_token: Mapped[str | None] = mapped_column(String(32))
+    lease_until: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    processed_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    model_id: Mapped[str | None] = mapped_column(ForeignKey("models.id", ondelete="SET NULL"))
+    problem: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
+    log_probability: Mapped[float | None] = mapped_column(Float)
+
+
+class TrackPoint(Base):
+    """One localized position of a log's track (``seq`` 0 is the start)."""
+
+    __tablename__ = "track_points"
+
+    log_pk: Mapped[int] = mapped_column(
+        BigId, ForeignKey("logs.id", ondelete="CASCADE"), primary_key=True
+    )
+    seq: Mapped[int] = mapped_column(Integer, primary_key=True)
+    time: Mapped[datetime] = mapped_column(UTCDateTime())
+    lat: Mapped[float] = mapped_column(Float)
+    lon: Mapped[float] = mapped_column(Float)
+    cell: Mapped[int] = mapped_column(Integer)
+    posterior: Mapped[float] = mapped_column(Float)
+    credible_area_km2: Mapped[float] = mapped_column(Float)
+
+
+class Region(Base):
+    """Region assignment of a log's last point: label, kind and absorption probabilities."""
+
+    __tablename__ = "regions"
+
+    log_pk: Mapped[int] = mapped_column(
+        BigId, ForeignKey("logs.id", ondelete="CASCADE"), primary_key=True
+    )
+    label: Mapped[str] = mapped_column(String(64))
+    kind: Mapped[str] = mapped_column(String(16))
+    cell: Mapped[int] = mapped_column(Integer)
+    absorption: Mapped[dict[str, float]] = mapped_column(JSONType)
+
+
+class Job(Base):
+    """A unit of background work (model rebuilds, reprocessing); claimed by workers."""
+
+    __tablename__ = "jobs"
+    __table_args__ = (
+        CheckConstraint(_in("state", JobState), name="state"),
+        Index(None, "state", "run_after"),
+    )
+
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    kind: Mapped[str] = mapped_column(String(32))
+    state: Mapped[str] = mapped_column(String(16), default=JobState.queued)
+    progress: Mapped[float] = mapped_column(Float, default=0.0)
+    payload: Mapped[dict[str, Any]] = mapped_column(JSONType)
+    result: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
+    error: Mapped[str | None] = mapped_column(Text)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    max_attempts: Mapped[int] = mapped_column(Integer, default=3)
+    locked_by: Mapped[str | None] = mapped_column(String(200))
+    heartbeat_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    run_after: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
