@@ -1,0 +1,293 @@
+"""Domain exceptions of the service and their ONE mapping to RFC 9457 problem details.
+
+Everything that can go wrong in a request is an exception raised where the problem is found:
+the service's own :class:`ServiceError` subclasses (each carrying its status, type slug and
+title), the science core's :mod:`driftloc.errors`, request validation errors, Starlette's
+``HTTPException`` (404/405/413 ... with its headers kept) and database outages. :func:`problem_for`
+turns any of them into a :class:`Problem`; :func:`install` registers the handlers on an app. The
+zenoh gateway maps the same exceptions with :func:`problem_for` to its error replies.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Mapping, Sequence
+from http import HTTPStatus
+from typing import Any, ClassVar, Literal
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy.exc import DBAPIError, DisconnectionError, OperationalError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from driftloc.errors import DriftlocError, ImpossibleLogError, LogError, ModelError
+
+log = logging.getLogger(__name__)
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+TYPE_PREFIX = "urn:driftloc:problem:"
+
+Missing = Literal["region", "depth", "date"]
+
+
+class FieldError(BaseModel):
+    """One validation problem: where (``loc``), what (``msg``) and pydantic's error ``type``."""
+
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class Problem(BaseModel):
+    """RFC 9457 problem details, with the extensions this service uses."""
+
+    model_config = ConfigDict(extra="allow")
+
+    type: str = Field("about:blank", description="URI identifying the problem type")
+    title: str
+    status: int = Field(ge=100, le=599)
+    detail: str | None = None
+    instance: str | None = Field(None, description="request path the problem occurred on")
+    errors: list[FieldError] | None = Field(None, description="validation errors, one per field")
+    missing: list[Missing] | None = Field(
+        None, description="what no registered model offers for a log: region, depth or date"
+    )
+    log_url: str | None = Field(None, description="where the stored log can be read")
+    step: int | None = Field(None, description="first compass reading no state can explain")
+
+
+# --------------------------------------------------------------------------- service exceptions
+
+
+class ServiceError(Exception):
+    """Base of the service's domain exceptions: class-level status/slug/title, per-instance
+    ``detail``, problem extensions and response headers."""
+
+    status: ClassVar[int] = 500
+    slug: ClassVar[str] = "internal-error"
+    title: ClassVar[str] = "Internal server error"
+
+    def __init__(
+        self, detail: str, *, headers: Mapping[str, str] | None = None, **extensions: Any
+    ) -> None:
+        super().__init__(detail)
+        self.detail = detail
+        self.headers = dict(headers or {})
+        self.extensions = {k: v for k, v in extensions.items() if v is not None}
+
+
+class NotFound(ServiceError):
+    status, slug, title = 404, "not-found", "Not found"
+
+
+class DrifterNotFound(NotFound):
+    slug, title = "drifter-not-found", "Unknown drifter"
+
+
+class LogNotFound(NotFound):
+    slug, title = "log-not-found", "Unknown log"
+
+
+class ModelNotFound(NotFound):
+    slug, title = "model-not-found", "Unknown model"
+
+
+class LogConflict(ServiceError):
+    status, slug, title = 409, "log-conflict", "Log id already used for other content"
+
+
+class LogInProgress(ServiceError):
+    status, slug, title = 409, "log-in-progress", "The same log is being processed"
+
+
+class ModelConflict(ServiceError):
+    status, slug, title = 409, "model-conflict", "Model id already registered with other content"
+
+
+class NoMatchingModel(ServiceError):
+    status, slug, title = 422, "no-matching-model", "No model matches the log"
+
+
+class LogRejected(ServiceError):
+    status, slug, title = 422, "log-rejected", "The model rejects the log"
+
+
+class InvalidModelArtifact(ServiceError):
+    status, slug, title = 422, "invalid-model", "Not a valid model artifact"
+
+
+class InvalidInput(ServiceError):
+    status, slug, title = 422, "invalid-input", "Invalid input"
+
+
+class InvalidCursor(ServiceError):
+    status, slug, title = 422, "invalid-cursor", "Invalid pagination cursor"
+
+
+class NotAcceptable(ServiceError):
+    status, slug, title = 406, "not-acceptable", "No acceptable representation"
+
+
+class ModelUnavailable(ServiceError):
+    status, slug, title = 503, "model-unavailable", "Model cannot be loaded"
+
+
+class NotReady(ServiceError):
+    status, slug, title = 503, "not-ready", "Service not ready"
+
+
+class StoredProblem(ServiceError):
+    """Replays a problem stored with a log (an idempotent re-upload gets the same answer)."""
+
+    def __init__(self, problem: Mapping[str, Any]) -> None:
+        self.problem = Problem.model_validate(problem)
+        super().__init__(self.problem.detail or self.problem.title)
+
+
+# --------------------------------------------------------------------------- the mapping
+
+#: other exception classes -> (status, slug, title); looked up along the MRO
+_TABLE: dict[type[BaseException], tuple[int, str, str]] = {
+    ImpossibleLogError: (422, "impossible-log", "Log impossible under the model"),
+    LogError: (422, "log-rejected", "The model rejects the log"),
+    ModelError: (422, "invalid-model", "Not a valid model artifact"),
+    DriftlocError: (422, "invalid-input", "Invalid input"),
+    OperationalError: (503, "database-unavailable", "Database unavailable"),
+    DisconnectionError: (503, "database-unavailable", "Database unavailable"),
+}
+_RETRY_AFTER_S = "1"
+
+
+def _lookup(exc: BaseException) -> tuple[int, str, str] | None:
+    for cls in type(exc).__mro__:
+        if cls in _TABLE:
+            return _TABLE[cls]
+    if isinstance(exc, DBAPIError) and exc.connection_invalidated:
+        return _TABLE[OperationalError]
+    return None
+
+
+def field_errors(errors: Sequence[Any]) -> list[FieldError]:
+    """pydantic / FastAPI error dicts as :class:`FieldError` (no input echoed back)."""
+    out = []
+    for err in errors:
+        loc = [p if isinstance(p, int) else str(p) for p in err.get("loc", ())]
+        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        out.append(FieldError(loc=loc, msg=msg, type=str(err.get("type", "value_error"))))
+    return out
+
+
+def problem_for(exc: BaseException, instance: str | None = None) -> tuple[Problem, dict[str, str]]:
+    """The problem details and response headers for any exception."""
+    headers: dict[str, str] = {}
+    if isinstance(exc, StoredProblem):
+        problem = exc.problem.model_copy(update={"instance": instance})
+    elif isinstance(exc, ServiceError):
+        problem = Problem(
+            type=TYPE_PREFIX + exc.slug, title=exc.title, status=exc.status, detail=exc.detail,
+            instance=instance, **exc.extensions,
+        )
+        headers.update(exc.headers)
+    elif isinstance(exc, RequestValidationError):
+        errs = field_errors(exc.errors())
+        problem = Problem(
+            type=TYPE_PREFIX + "validation-error", title="Invalid request", status=422,
+            detail="; ".join(f"{'.'.join(map(str, e.loc))}: {e.msg}" for e in errs),
+            instance=instance, errors=errs,
+        )
+    elif isinstance(exc, StarletteHTTPException):
+        phrase = HTTPStatus(exc.status_code).phrase
+        detail = exc.detail if isinstance(exc.detail, str) and exc.detail != phrase else None
+        problem = Problem(title=phrase, status=exc.status_code, detail=detail, instance=instance)
+        headers.update(exc.headers or {})
+    elif (entry := _lookup(exc)) is not None:
+        status, slug, title = entry
+        detail = str(exc) if status < 500 else "the database cannot be reached; retry shortly"
+        extra: dict[str, Any] = {"step": exc.step} if isinstance(exc, ImpossibleLogError) else {}
+        problem = Problem(
+            type=TYPE_PREFIX + slug, title=title, status=status, detail=detail,
+            instance=instance, **extra,
+        )
+        if status == 503:
+            headers["Retry-After"] = _RETRY_AFTER_S
+    else:
+        problem = Problem(
+            type=TYPE_PREFIX + "internal-error", title="Internal server error", status=500,
+            detail="an unexpected error occurred; it has been logged", instance=instance,
+        )
+    return problem, headers
+
+
+def problem_response(exc: BaseException, instance: str | None = None) -> JSONResponse:
+    problem, headers = problem_for(exc, instance)
+    if problem.status >= 500 and not isinstance(exc, ServiceError):
+        log.error("%s on %s", type(exc).__name__, instance, exc_info=exc)
+    return JSONResponse(
+        problem.model_dump(mode="json", exclude_none=True),
+        status_code=problem.status,
+        headers=headers,
+        media_type=PROBLEM_MEDIA_TYPE,
+    )
+
+
+_METHODS = {"get", "put", "post", "delete", "patch", "head", "options", "trace"}
+
+
+def _template_regex(template: str) -> re.Pattern[str]:
+    parts = re.split(r"(\{[^/}]+\})", template)
+    return re.compile("^" + "".join("[^/]+" if p.startswith("{") else re.escape(p)
+                                    for p in parts) + "$")
+
+
+def allowed_methods(app: FastAPI, path: str) -> list[str]:
+    """Every method the app's documented operations accept on ``path`` (``HEAD`` with ``GET``).
+
+    Starlette's own 405 names only the first route whose path matches, which is wrong when a
+    path has one route per method (``GET`` and ``POST /models``)."""
+    table = getattr(app.state, "allow_table", None)
+    if table is None:
+        table = [
+            (_template_regex(template), {m.upper() for m in ops if m in _METHODS})
+            for template, ops in app.openapi().get("paths", {}).items()
+        ]
+        app.state.allow_table = table
+    found: set[str] = set()
+    for pattern, methods in table:
+        if pattern.match(path):
+            found |= methods
+    if "GET" in found:
+        found.add("HEAD")
+    return sorted(found)
+
+
+async def _handle(request: Request, exc: Exception) -> JSONResponse:
+    response = problem_response(exc, request.url.path)
+    if response.status_code == 405 and (allow := allowed_methods(request.app, request.url.path)):
+        response.headers["Allow"] = ", ".join(allow)
+    return response
+
+
+def install(app: FastAPI) -> None:
+    """Map every exception raised while handling a request to problem+json."""
+    for cls in (ServiceError, RequestValidationError, StarletteHTTPException, DriftlocError,
+                DBAPIError, DisconnectionError, Exception):
+        app.add_exception_handler(cls, _handle)
+
+
+# --------------------------------------------------------------------------- OpenAPI helpers
+
+PROBLEM_REF = {"$ref": "#/components/schemas/Problem"}
+
+
+def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries documenting problem+json answers with these statuses."""
+    return {
+        s: {
+            "description": HTTPStatus(s).phrase + " (problem details)",
+            "content": {PROBLEM_MEDIA_TYPE: {"schema": PROBLEM_REF}},
+        }
+        for s in statuses
+    }

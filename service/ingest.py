@@ -1,0 +1,342 @@
+"""The one ingest path for compass logs: every gateway (HTTP now, zenoh next) calls
+:func:`ingest_log`.
+
+Steps, each in its own short transaction so no lock is held while localizing:
+
+1. store the raw log with status ``received`` and a lease (unique ``(drifter_id, log_id)``);
+2. choose the model (region contains the start fix, same depth, valid at the start time);
+3. localize with :func:`driftloc.hmm.localize` on the cached model;
+4. store track points, region and the drifter's last position in the transaction that flips the
+   status to ``done`` (or store the problem with ``unmatched`` / ``failed``).
+
+Idempotency: a second upload of the same ``(drifter_id, log_id)`` with the same content gets the
+stored result (``done``) or the stored problem (``failed``); an ``unmatched`` log is matched again
+(a model may have been registered since); a log still being processed elsewhere is waited for,
+and one whose lease expired (its process died) is taken over. Other content under the same id is
+a :class:`~service.errors.LogConflict`. The lease is a random token: only its holder may write the
+result, so a log is processed into one stored result even under concurrent duplicates.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import re
+import time
+import uuid
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+
+import numpy as np
+from sqlalchemy import insert, or_, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+from sqlalchemy.orm.attributes import set_committed_value
+
+from driftloc.errors import ImpossibleLogError, LogError
+from driftloc.hmm import Track, localize
+from driftloc.log import LOG_ID_MAX_LENGTH, LOG_ID_PATTERN, CompassLog
+from service.db import dialect_insert, utcnow
+from service.errors import (
+    InvalidInput,
+    LogConflict,
+    LogInProgress,
+    LogRejected,
+    NoMatchingModel,
+    ServiceError,
+    StoredProblem,
+    problem_for,
+)
+from service.fleet import log_outs
+from service.models import Drifter, Log, LogStatus, ModelRecord, Region, TrackPoint
+from service.registry import LoadedModel, ModelRegistry
+from service.schemas import LogOut, PointOut, RegionOut, end_time, log_path
+
+log = logging.getLogger(__name__)
+
+_ID_RE = re.compile(LOG_ID_PATTERN)
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    """Timing of the idempotency protocol (see the module docstring)."""
+
+    lease_s: float = 60.0
+    inflight_wait_s: float = 20.0
+    poll_s: float = 0.01
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    log: LogOut
+    replayed: bool  #: the stored result of an earlier upload of the same log
+
+
+def content_hash(compass_log: CompassLog) -> str:
+    """sha256 of the log's canonical JSON (so formatting and key order do not matter)."""
+    return hashlib.sha256(compass_log.model_dump_json().encode()).hexdigest()
+
+
+def check_drifter_id(drifter_id: str) -> None:
+    if not (0 < len(drifter_id) <= LOG_ID_MAX_LENGTH and _ID_RE.match(drifter_id)):
+        raise InvalidInput(
+            f"drifter id {drifter_id[:LOG_ID_MAX_LENGTH]!r} must be 1-{LOG_ID_MAX_LENGTH} "
+            "letters, digits, '.', '_' or '-', starting with a letter or digit"
+        )
+
+
+def check_times(compass_log: CompassLog) -> None:
+    try:
+        end_time(compass_log.start_time, compass_log.n_steps, compass_log.interval_s)
+    except OverflowError:
+        raise InvalidInput(
+            f"log {compass_log.log_id!r} would end after the year 9999: "
+            f"{compass_log.n_steps} readings every {compass_log.interval_s:g} s "
+            f"from {compass_log.start_time.isoformat()}"
+        ) from None
+
+
+def ingest_log(
+    session: Session,
+    registry: ModelRegistry,
+    drifter_id: str,
+    compass_log: CompassLog,
+    *,
+    raw: str | None = None,
+    options: IngestOptions = IngestOptions(),
+) -> IngestResult:
+    """Store, localize and record one compass log of ``drifter_id`` (blocking: call it from a
+    worker thread). ``raw`` is the upload verbatim (default: the log's canonical JSON).
+
+    Returns the stored log with its track summary. Raises (after storing the log)
+    :class:`NoMatchingModel` (``unmatched``) or :class:`LogRejected` (``failed``); and
+    :class:`LogConflict`, :class:`LogInProgress`, :class:`StoredProblem` for re-uploads.
+    """
+    check_drifter_id(drifter_id)
+    check_times(compass_log)
+    digest = content_hash(compass_log)
+    token = uuid.uuid4().hex
+    row = _store_received(session, drifter_id, compass_log, raw, digest, token, options.lease_s)
+    if row is not None:
+        return IngestResult(process_log(session, registry, row, compass_log, token), False)
+    return _resume(session, registry, drifter_id, compass_log, digest, options)
+
+
+def _lease_until(lease_s: float) -> datetime:
+    return utcnow() + timedelta(seconds=lease_s)
+
+
+def _store_received(
+    session: Session, drifter_id: str, compass_log: CompassLog, raw: str | None, digest: str,
+    token: str, lease_s: float,
+) -> Log | None:
+    """Insert the log as ``received`` holding the lease ``token``; ``None`` if it exists."""
+    now = utcnow()
+    session.execute(
+        dialect_insert(session, Drifter).values(id=drifter_id, created_at=now)
+        .on_conflict_do_nothing(index_elements=[Drifter.id])
+    )
+    row = Log(
+        drifter_id=drifter_id, log_id=compass_log.log_id, content_sha256=digest,
+        raw=raw if raw is not None else compass_log.model_dump_json(), received_at=now,
+        start_time=compass_log.start_time, interval_s=compass_log.interval_s,
+        depth_m=compass_log.depth_m, n_steps=compass_log.n_steps,
+        start_lat=compass_log.start.lat, start_lon=compass_log.start.lon,
+        status=LogStatus.received, lease_token=token, lease_until=_lease_until(lease_s),
+    )
+    session.add(row)
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        return None
+    return row
+
+
+def _resume(
+    session: Session, registry: ModelRegistry, drifter_id: str, compass_log: CompassLog,
+    digest: str, options: IngestOptions,
+) -> IngestResult:
+    """A re-upload: replay the stored outcome, take over an abandoned or unmatched log, or
+    wait for the request processing it."""
+    deadline = time.monotonic() + options.inflight_wait_s
+    delay = options.poll_s
+    while True:
+        row = session.scalars(
+            select(Log).where(Log.drifter_id == drifter_id, Log.log_id == compass_log.log_id)
+            .execution_options(populate_existing=True)
+        ).one()
+        session.commit()
+        if row.content_sha256 != digest:
+            raise LogConflict(
+                f"drifter {drifter_id!r} already has a log {compass_log.log_id!r} with other "
+                "content; give a changed log a new log_id",
+                log_url=log_path(drifter_id, compass_log.log_id),
+            )
+        if row.status == LogStatus.done:
+            return IngestResult(log_outs(session, [row])[0], True)
+        if row.status == LogStatus.failed and row.problem:
+            raise StoredProblem(row.problem)
+        token = _claim(session, row, options.lease_s)
+        if token is not None:
+            return IngestResult(process_log(session, registry, row, compass_log, token), False)
+        if time.monotonic() >= deadline:
+            raise LogInProgress(
+                f"log {compass_log.log_id!r} of drifter {drifter_id!r} is being processed by "
+                "another request; retry shortly",
+                headers={"Retry-After": "1"}, log_url=log_path(drifter_id, compass_log.log_id),
+            )
+        time.sleep(delay)
+        delay = min(2 * delay, 0.2)
+
+
+def _claim(session: Session, row: Log, lease_s: float) -> str | None:
+    """Take the lease of a ``received`` log nobody holds (or whose holder died) or of an
+    ``unmatched`` log; the new token, or ``None`` if another request holds it."""
+    token = uuid.uuid4().hex
+    now = utcnow()
+    res = session.execute(
+        update(Log)
+        .where(
+            Log.id == row.id,
+            Log.status.in_([LogStatus.received, LogStatus.unmatched]),
+            or_(Log.lease_until.is_(None), Log.lease_until < now),
+        )
+        .values(lease_token=token, lease_until=now + timedelta(seconds=lease_s)),
+        execution_options={"synchronize_session": False},
+    )
+    session.commit()
+    return token if res.rowcount == 1 else None
+
+
+def process_log(
+    session: Session, registry: ModelRegistry, row: Log, compass_log: CompassLog, token: str
+) -> LogOut:
+    """Match, localize and store the result of a stored log whose lease ``token`` we hold.
+
+    Also the entry point for reprocessing (e.g. ``unmatched`` logs after a model rebuild):
+    claim the lease, parse ``row.raw`` and call this.
+    """
+    url = log_path(row.drifter_id, row.log_id)
+    record: ModelRecord | None = None
+    try:
+        record = registry.pick(
+            session, lon=compass_log.start.lon, lat=compass_log.start.lat,
+            depth=compass_log.depth_m, when=compass_log.start_time,
+        )
+        session.commit()
+        loaded = registry.load(record)
+        track = _localize(loaded, compass_log)
+    except (NoMatchingModel, LogRejected) as exc:
+        session.rollback()
+        exc.extensions["log_url"] = url
+        _store_problem(session, row, token, exc, record)
+        raise
+    except BaseException:
+        session.rollback()
+        _release(session, row, token)
+        raise
+    try:
+        return _store_track(session, row, token, record, loaded, track)
+    except BaseException:
+        session.rollback()
+        _release(session, row, token)
+        raise
+
+
+def _localize(loaded: LoadedModel, compass_log: CompassLog) -> Track:
+    try:
+        return localize(loaded.hmm, compass_log, groups=loaded.model.groups)
+    except ImpossibleLogError as exc:
+        raise LogRejected(str(exc), step=exc.step) from exc
+    except LogError as exc:
+        raise LogRejected(str(exc)) from exc
+
+
+def _flip(session: Session, row: Log, token: str, **values: object) -> None:
+    """Set the outcome columns if we still hold the lease (and release it); ``row`` then shows
+    what was written."""
+    values = {"lease_token": None, "lease_until": None, "processed_at": utcnow(), **values}
+    res = session.execute(
+        update(Log).where(Log.id == row.id, Log.lease_token == token).values(**values),
+        execution_options={"synchronize_session": False},
+    )
+    if res.rowcount != 1:
+        session.rollback()
+        raise LogInProgress(
+            f"log {row.log_id!r} of drifter {row.drifter_id!r} was taken over by another "
+            "request (its lease expired); retry shortly",
+            headers={"Retry-After": "1"}, log_url=log_path(row.drifter_id, row.log_id),
+        )
+    for key, value in values.items():
+        set_committed_value(row, key, value)
+
+
+def _store_problem(
+    session: Session, row: Log, token: str, exc: ServiceError, record: ModelRecord | None
+) -> None:
+    problem, _ = problem_for(exc)
+    status = LogStatus.unmatched if isinstance(exc, NoMatchingModel) else LogStatus.failed
+    _flip(session, row, token, status=status, problem=problem.model_dump(mode="json",
+          exclude_none=True), model_id=record.id if record is not None else None,
+          log_probability=None)
+    session.commit()
+
+
+def _release(session: Session, row: Log, token: str) -> None:
+    """Give the lease back after an unexpected error so a retry can process the log now."""
+    try:
+        session.execute(
+            update(Log).where(Log.id == row.id, Log.lease_token == token)
+            .values(lease_token=None, lease_until=None)
+        )
+        session.commit()
+    except Exception:  # the database may be what failed; the lease then simply expires
+        session.rollback()
+        log.warning("could not release the lease of log %s/%s", row.drifter_id, row.log_id,
+                    exc_info=True)
+
+
+def _utc_list(times: np.ndarray) -> list[datetime]:
+    return [t.replace(tzinfo=UTC) for t in times.astype("datetime64[us]").tolist()]
+
+
+def _store_track(
+    session: Session, row: Log, token: str, record: ModelRecord, loaded: LoadedModel,
+    track: Track,
+) -> LogOut:
+    times = _utc_list(track.times)
+    lat, lon = track.lat.tolist(), track.lon.tolist()
+    cells, post = track.cells.tolist(), track.posterior.tolist()
+    area = track.credible_area_km2.tolist()
+    points = [
+        {"log_pk": row.id, "seq": i, "time": times[i], "lat": lat[i], "lon": lon[i],
+         "cell": cells[i], "posterior": post[i], "credible_area_km2": area[i]}
+        for i in range(len(cells))
+    ]
+    groups = loaded.model.groups
+    last_cell = cells[-1]
+    absorption = (
+        dict(zip(track.attractor_labels or (), np.asarray(track.absorption).ravel().tolist(),
+                 strict=True))
+        if track.absorption is not None else {}
+    )
+    region = RegionOut(
+        label=track.final_region or groups.label_of(last_cell), kind=groups.kind_of(last_cell),
+        cell=last_cell, absorption=absorption,
+    )
+    _flip(session, row, token, status=LogStatus.done, model_id=record.id, problem=None,
+          log_probability=float(track.log_probability))
+    session.execute(insert(TrackPoint), points)
+    session.execute(insert(Region).values(log_pk=row.id, **region.model_dump()))
+    session.execute(
+        update(Drifter)
+        .where(Drifter.id == row.drifter_id,
+               or_(Drifter.last_time.is_(None), Drifter.last_time <= times[-1]))
+        .values(last_time=times[-1], last_lat=lat[-1], last_lon=lon[-1], last_cell=last_cell,
+                last_region_label=region.label, last_region_kind=region.kind,
+                last_log_id=row.log_id)
+    )
+    session.commit()
+    last = PointOut(**{k: points[-1][k] for k in PointOut.model_fields})
+    return LogOut.from_row(row, region=region, last=last)

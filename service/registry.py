@@ -1,0 +1,250 @@
+"""Model registry: register built artifacts, choose the model for a log, and keep loaded models
+in a bounded in-memory LRU (each artifact is read from disk once per process)."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from driftloc.errors import DriftlocError, ModelError
+from driftloc.hmm import CompassHMM, localize
+from driftloc.log import CompassLog
+from driftloc.model import Model, ModelMeta, load_model, read_meta
+from service.db import utcnow
+from service.errors import (
+    InvalidModelArtifact,
+    ModelConflict,
+    ModelNotFound,
+    ModelUnavailable,
+    NoMatchingModel,
+)
+from service.models import ModelRecord, ModelStatus
+
+log = logging.getLogger(__name__)
+
+CacheKey = tuple[str, str]  # (model id, checksum)
+
+
+@dataclass(frozen=True, eq=False)
+class LoadedModel:
+    """A verified model and its prepared HMM structures (shared by every log it localizes)."""
+
+    model: Model
+    hmm: CompassHMM
+
+
+def prepare(model: Model) -> LoadedModel:
+    """Wrap a loaded model for localization and warm it up with a one-reading log, so the
+    first real log does not pay for the HMM's sparse structures (or the compiled kernels)."""
+    hmm = CompassHMM(model.chain)
+    grid = model.chain.grid
+    meta = model.meta
+    probe = CompassLog(
+        log_id="warm-up", depth_m=meta.depth, interval_s=meta.dt, compass=("idle",),
+        start_time=_parse_time(meta.valid_from) or utcnow(),
+        start={"lat": float(grid.lat[0]), "lon": float(grid.lon[0])},
+    )
+    try:
+        localize(hmm, probe, groups=model.groups)
+    except DriftlocError as exc:  # a real log will report the problem
+        log.warning("warm-up of model %s failed: %s", meta.model_id, exc)
+    return LoadedModel(model=model, hmm=hmm)
+
+
+class ModelCache:
+    """Bounded LRU of loaded models keyed by (model id, checksum); thread-safe, and a model
+    requested by several threads at once is loaded by one of them only."""
+
+    def __init__(self, maxsize: int) -> None:
+        if maxsize < 1:
+            raise ValueError(f"model cache size must be >= 1, got {maxsize}")
+        self.maxsize = maxsize
+        self._items: OrderedDict[CacheKey, LoadedModel] = OrderedDict()
+        self._lock = threading.Lock()
+        self._loading: dict[CacheKey, threading.Lock] = {}
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._items)
+
+    def __contains__(self, key: CacheKey) -> bool:
+        with self._lock:
+            return key in self._items
+
+    def get(self, key: CacheKey, load: Callable[[], LoadedModel]) -> LoadedModel:
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None:
+                self._items.move_to_end(key)
+                return hit
+            key_lock = self._loading.setdefault(key, threading.Lock())
+        with key_lock:
+            with self._lock:
+                hit = self._items.get(key)
+            if hit is None:
+                hit = load()
+                self.put(key, hit)
+        with self._lock:
+            self._loading.pop(key, None)
+        return hit
+
+    def put(self, key: CacheKey, value: LoadedModel) -> None:
+        with self._lock:
+            self._items[key] = value
+            self._items.move_to_end(key)
+            while len(self._items) > self.maxsize:
+                self._items.popitem(last=False)
+
+
+def _parse_time(value: str | None) -> datetime | None:
+    return None if value is None else datetime.fromisoformat(value.replace("Z", "+00:00"))
+
+
+def _record_from_meta(meta: ModelMeta, doc: dict, checksum: str, path: Path) -> ModelRecord:
+    lon_min, lat_min, lon_max, lat_max = meta.bbox
+    return ModelRecord(
+        id=meta.model_id, name=meta.name, depth=meta.depth, dt=meta.dt, r=meta.r,
+        rule=meta.rule, boundary=meta.boundary, lon_min=lon_min, lat_min=lat_min,
+        lon_max=lon_max, lat_max=lat_max, valid_from=_parse_time(meta.valid_from),
+        valid_to=_parse_time(meta.valid_to), n_cells=meta.n_cells,
+        time_varying=meta.time_varying, artifact_path=str(path), checksum=checksum,
+        status=ModelStatus.active, created_at=_parse_time(meta.created) or utcnow(),
+        registered_at=utcnow(), summary=dict(doc.get("summary", {})),
+    )
+
+
+_EPOCH = datetime(1, 1, 1, tzinfo=UTC)
+
+
+def _fmt(t: datetime | None) -> str:
+    return "open" if t is None else t.isoformat().replace("+00:00", "Z")
+
+
+class ModelRegistry:
+    """Registration, lookup and choice of models; loading goes through the :class:`ModelCache`."""
+
+    def __init__(self, model_dir: Path, cache: ModelCache) -> None:
+        self.model_dir = model_dir.resolve()
+        self.cache = cache
+
+    # -- registration -----------------------------------------------------------------------
+
+    def resolve(self, path: str) -> Path:
+        """An artifact path as given (absolute) or relative to the model directory."""
+        p = Path(path).expanduser()
+        return (p if p.is_absolute() else self.model_dir / p).resolve()
+
+    def register(self, session: Session, path: str) -> tuple[ModelRecord, bool]:
+        """Verify the artifact at ``path`` (every checksum) and register it as active.
+
+        Returns the record and whether it was newly created; registering the same artifact
+        again returns the existing record. Raises :class:`InvalidModelArtifact` (not a model,
+        corrupt, tampered) or :class:`ModelConflict` (same id, other content).
+        """
+        try:
+            where = self.resolve(path)
+            meta, doc, checksum = read_meta(where)
+            model = load_model(where, expected_checksum=checksum)
+        except (OSError, ValueError) as exc:  # ModelError is a ValueError; so are NUL bytes
+            raise InvalidModelArtifact(str(exc)) from exc
+        existing = session.get(ModelRecord, meta.model_id)
+        if existing is not None:
+            if existing.checksum != checksum:
+                raise ModelConflict(
+                    f"model {meta.model_id} is registered with checksum {existing.checksum[:12]}..."
+                    f" but {where} has {checksum[:12]}...",
+                )
+            return existing, False
+        record = _record_from_meta(meta, doc, checksum, where)
+        session.add(record)
+        session.commit()
+        self.cache.put((record.id, checksum), prepare(model))
+        return record, True
+
+    # -- lookup -------------------------------------------------------------------------------
+
+    def get(self, session: Session, model_id: str) -> ModelRecord:
+        record = session.get(ModelRecord, model_id)
+        if record is None:
+            raise ModelNotFound(f"no model with id {model_id!r}")
+        return record
+
+    def pick(
+        self, session: Session, *, lon: float, lat: float, depth: float, when: datetime
+    ) -> ModelRecord:
+        """The active model whose region contains (lon, lat), whose depth equals ``depth`` and
+        whose valid window contains ``when`` (the newest such window, then the newest
+        registration). Raises :class:`NoMatchingModel` naming what is missing."""
+        here = session.scalars(
+            select(ModelRecord).where(
+                ModelRecord.status == ModelStatus.active,
+                ModelRecord.lon_min <= lon, ModelRecord.lon_max >= lon,
+                ModelRecord.lat_min <= lat, ModelRecord.lat_max >= lat,
+            )
+        ).all()
+        if not here:
+            raise NoMatchingModel(
+                f"no registered model covers the start position (lat {lat}, lon {lon})",
+                missing=["region"],
+            )
+        at_depth = [m for m in here if m.depth == depth]
+        in_time = [m for m in here if self._valid(m, when)]
+        both = [m for m in at_depth if self._valid(m, when)]
+        if both:
+            return max(both, key=lambda m: (m.valid_from or _EPOCH, m.registered_at))
+        missing = [name for name, found in (("depth", at_depth), ("date", in_time)) if not found]
+        depths = ", ".join(f"{d:g} m" for d in sorted({m.depth for m in here}))
+        windows = "; ".join(sorted({f"{_fmt(m.valid_from)} .. {_fmt(m.valid_to)}" for m in here}))
+        raise NoMatchingModel(
+            f"no model at the start position (lat {lat}, lon {lon}) is for depth {depth:g} m "
+            f"and valid at {_fmt(when)}; models there: depths {depths}, valid {windows}",
+            missing=missing or ["depth", "date"],
+        )
+
+    @staticmethod
+    def _valid(m: ModelRecord, when: datetime) -> bool:
+        return (m.valid_from is None or m.valid_from <= when) and (
+            m.valid_to is None or when <= m.valid_to
+        )
+
+    # -- loading ------------------------------------------------------------------------------
+
+    def load(self, record: ModelRecord) -> LoadedModel:
+        """The loaded model of ``record``, from the cache or read (and verified) once."""
+
+        def _read() -> LoadedModel:
+            try:
+                return prepare(load_model(record.artifact_path, expected_checksum=record.checksum))
+            except (ModelError, OSError) as exc:
+                raise ModelUnavailable(f"model {record.id} cannot be loaded: {exc}") from exc
+
+        return self.cache.get((record.id, record.checksum), _read)
+
+    def is_loaded(self, record: ModelRecord) -> bool:
+        return (record.id, record.checksum) in self.cache
+
+    def active(self, session: Session) -> list[ModelRecord]:
+        """Active models, newest registration first."""
+        return list(session.scalars(
+            select(ModelRecord).where(ModelRecord.status == ModelStatus.active)
+            .order_by(ModelRecord.registered_at.desc(), ModelRecord.id)
+        ))
+
+    def warm(self, session: Session) -> int:
+        """Load the newest active models (up to the cache size); returns how many loaded."""
+        loaded = 0
+        for record in self.active(session)[: self.cache.maxsize]:
+            try:
+                self.load(record)
+                loaded += 1
+            except ModelUnavailable as exc:
+                log.warning("%s", exc)
+        return loaded

@@ -1,0 +1,264 @@
+"""Pydantic models of the data crossing the HTTP (and zenoh) boundary.
+
+Requests are validated by these models (or by :class:`driftloc.log.CompassLog` for logs);
+responses are built from ORM rows with ``from_row`` constructors, so routers stay thin.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timedelta
+from typing import Annotated, Any, Generic, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from driftloc.log import LOG_ID_MAX_LENGTH, LOG_ID_PATTERN
+from service.errors import Problem
+from service.models import Drifter, Log, LogStatus, ModelRecord, ModelStatus, Region, TrackPoint
+
+#: drifter ids follow the same rule as log ids (letters, digits, '.', '_', '-')
+DrifterId = Annotated[
+    str, Field(min_length=1, max_length=LOG_ID_MAX_LENGTH, pattern=LOG_ID_PATTERN)
+]
+LogId = DrifterId
+T = TypeVar("T")
+
+
+def end_time(start: datetime, n_steps: int, interval_s: float) -> datetime:
+    """Time of a log's last position (``OverflowError`` past the year 9999)."""
+    return start + timedelta(seconds=n_steps * interval_s)
+
+
+def drifter_path(drifter_id: str) -> str:
+    return f"/drifters/{drifter_id}"
+
+
+def log_path(drifter_id: str, log_id: str) -> str:
+    return f"{drifter_path(drifter_id)}/logs/{log_id}"
+
+
+class Out(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+class PointOut(Out):
+    """One localized position."""
+
+    time: datetime
+    lat: float
+    lon: float
+    cell: int = Field(description="cell id in the model")
+    posterior: float = Field(description="posterior probability of the cell at that time")
+    credible_area_km2: float = Field(description="area of the 90 % credible region")
+
+
+class RegionOut(Out):
+    """Where the last point lies in the model's long-term structure."""
+
+    label: str = Field(description="B_i (attractor), B(j) (domain) or B(i,j,...) (boundary)")
+    kind: str = Field(description="attractor, domain or boundary")
+    cell: int
+    absorption: dict[str, float] = Field(
+        description="probability of ending in each attractor, by label"
+    )
+
+
+class LogOut(Out):
+    """A stored log and its result (track summary, region) or the problem it met."""
+
+    drifter_id: str
+    log_id: str
+    status: LogStatus
+    received_at: datetime
+    processed_at: datetime | None
+    start_time: datetime
+    end_time: datetime
+    interval_s: float
+    depth_m: float
+    n_steps: int
+    model_id: str | None
+    log_probability: float | None
+    last: PointOut | None = Field(description="last localized position (status done)")
+    region: RegionOut | None
+    problem: Problem | None = Field(description="why the log is unmatched or failed")
+    url: str
+    track_url: str | None
+
+    @classmethod
+    def from_row(
+        cls,
+        row: Log,
+        *,
+        region: Region | RegionOut | None = None,
+        last: TrackPoint | PointOut | None = None,
+    ) -> LogOut:
+        url = log_path(row.drifter_id, row.log_id)
+        done = row.status == LogStatus.done
+        return cls(
+            drifter_id=row.drifter_id, log_id=row.log_id, status=LogStatus(row.status),
+            received_at=row.received_at, processed_at=row.processed_at,
+            start_time=row.start_time,
+            end_time=end_time(row.start_time, row.n_steps, row.interval_s),
+            interval_s=row.interval_s, depth_m=row.depth_m, n_steps=row.n_steps,
+            model_id=row.model_id, log_probability=row.log_probability,
+            last=PointOut.model_validate(last) if last is not None else None,
+            region=RegionOut.model_validate(region) if region is not None else None,
+            problem=Problem.model_validate(row.problem) if row.problem else None,
+            url=url, track_url=f"{url}/track" if done else None,
+        )
+
+
+class LogDetail(LogOut):
+    """A stored log with the request body it arrived in, verbatim."""
+
+    raw: str = Field(description="the uploaded log exactly as received")
+
+
+class DrifterOut(Out):
+    """A drifter and its last known position."""
+
+    id: str
+    created_at: datetime
+    last_time: datetime | None
+    last_lat: float | None
+    last_lon: float | None
+    last_region: str | None = Field(description="region label of the last position")
+    last_region_kind: str | None
+    last_log_id: str | None
+    url: str
+    track_url: str
+
+    @classmethod
+    def from_row(cls, row: Drifter) -> DrifterOut:
+        url = drifter_path(row.id)
+        return cls(
+            id=row.id, created_at=row.created_at, last_time=row.last_time,
+            last_lat=row.last_lat, last_lon=row.last_lon, last_region=row.last_region_label,
+            last_region_kind=row.last_region_kind, last_log_id=row.last_log_id, url=url,
+            track_url=f"{url}/track",
+        )
+
+
+class ModelOut(Out):
+    """A registered model."""
+
+    id: str
+    name: str
+    status: ModelStatus
+    depth: float = Field(description="metres, positive down")
+    dt: float = Field(description="time step in seconds (the compass interval it serves)")
+    r: float
+    rule: str
+    boundary: str
+    bbox: tuple[float, float, float, float] = Field(
+        description="lon_min, lat_min, lon_max, lat_max in degrees"
+    )
+    valid_from: datetime | None
+    valid_to: datetime | None
+    n_cells: int
+    time_varying: bool
+    artifact_path: str
+    checksum: str
+    created_at: datetime
+    registered_at: datetime
+    loaded: bool = Field(description="held in this process's model cache")
+    url: str
+
+    @classmethod
+    def from_row(cls, row: ModelRecord, *, loaded: bool) -> ModelOut:
+        return cls(
+            id=row.id, name=row.name, status=ModelStatus(row.status), depth=row.depth, dt=row.dt,
+            r=row.r, rule=row.rule, boundary=row.boundary,
+            bbox=(row.lon_min, row.lat_min, row.lon_max, row.lat_max),
+            valid_from=row.valid_from, valid_to=row.valid_to, n_cells=row.n_cells,
+            time_varying=row.time_varying, artifact_path=row.artifact_path,
+            checksum=row.checksum, created_at=row.created_at, registered_at=row.registered_at,
+            loaded=loaded, url=f"/models/{row.id}",
+        )
+
+
+class AttractorOut(BaseModel):
+    index: int
+    label: str
+    cells: int
+
+
+class TransientGroupOut(BaseModel):
+    label: str
+    kind: str
+    domiciles: list[int]
+    cells: int
+
+
+class ModelSummary(BaseModel):
+    """The model's long-term structure: attractors and their domains / boundary regions."""
+
+    model_config = ConfigDict(extra="allow")
+
+    n_cells: int | None = None
+    n_scc: int | None = None
+    attractors: list[AttractorOut] = []
+    transient_groups: list[TransientGroupOut] = []
+    transient_cells: int | None = None
+
+
+class ModelDetail(ModelOut):
+    summary: ModelSummary
+
+    @classmethod
+    def from_record(cls, row: ModelRecord, *, loaded: bool) -> ModelDetail:
+        base = ModelOut.from_row(row, loaded=loaded)
+        return cls(**base.model_dump(), summary=ModelSummary.model_validate(row.summary))
+
+
+class RegisterModel(BaseModel):
+    """Register a built model artifact (a directory written by ``driftloc build``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    path: str = Field(
+        min_length=1, max_length=4096,
+        description="artifact directory: absolute, or relative to the model directory",
+    )
+
+
+class Page(BaseModel, Generic[T]):
+    """One page of a list; ``next`` is the URL of the following page (also in ``Link``)."""
+
+    items: list[T]
+    next: str | None
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class Ready(BaseModel):
+    status: Literal["ready"] = "ready"
+    database: Literal["ok"] = "ok"
+    models_registered: int
+    models_loaded: int
+
+
+class TrackGeometry(BaseModel):
+    type: Literal["LineString", "Point"]
+    coordinates: list[Any] = Field(description="[lon, lat] positions (RFC 7946)")
+
+
+class TrackProperties(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    drifter_id: str
+    datetimes: list[datetime] = Field(description="one time per vertex (OGC Moving Features)")
+    log_ids: list[str]
+    cells: list[int]
+    posterior: list[float]
+    credible_area_km2: list[float]
+
+
+class TrackFeature(BaseModel):
+    """A stitched track as an RFC 7946 Feature (LineString; Point for one position, no
+    geometry for none) with per-vertex properties."""
+
+    type: Literal["Feature"] = "Feature"
+    geometry: TrackGeometry | None
+    properties: TrackProperties
