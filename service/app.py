@@ -1,0 +1,75 @@
+"""The FastAPI application factory."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import anyio
+from fastapi import FastAPI
+
+import driftloc
+from service import errors
+from service.bodylimit import BodyLimitMiddleware
+from service.db import make_engine, make_sessionmaker
+from service.deps import Services
+from service.ingest import IngestOptions
+from service.openapi import install_openapi
+from service.registry import ModelCache, ModelRegistry
+from service.routers import drifters, health, logs, models
+from service.settings import Settings, get_settings
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """Fleet service of driftloc: drifters post compass logs when they surface, the
+service localizes them on the matching ocean-current model and keeps their tracks. Errors are
+RFC 9457 problem details (`application/problem+json`)."""
+
+
+def make_services(settings: Settings) -> Services:
+    engine = make_engine(settings.database_url, pool_size=settings.db_pool_size)
+    return Services(
+        settings=settings,
+        engine=engine,
+        sessions=make_sessionmaker(engine),
+        registry=ModelRegistry(settings.model_dir, ModelCache(settings.model_cache_size)),
+        limiter=anyio.CapacityLimiter(settings.localize_threads),
+        ingest_options=IngestOptions(
+            lease_s=settings.lease_s, inflight_wait_s=settings.inflight_wait_s
+        ),
+    )
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """A new app (own engine, model cache and worker limit) for ``settings`` (default: the
+    environment). The schema must exist already: run the migrations first."""
+    services = make_services(settings or get_settings())
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        def warm() -> None:
+            with services.sessions() as session:
+                n = services.registry.warm(session)
+            log.info("loaded %d model(s) into the cache", n)
+
+        try:
+            await anyio.to_thread.run_sync(warm)
+        except Exception:  # readiness reports it; the process still serves /healthz
+            log.exception("could not preload models")
+        yield
+        services.engine.dispose()
+
+    app = FastAPI(
+        title="driftloc fleet service",
+        version=driftloc.__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.services = services
+    errors.install(app)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=services.settings.max_body_bytes)
+    for module in (logs, drifters, models, health):
+        app.include_router(module.router)
+    install_openapi(app)
+    return app

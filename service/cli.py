@@ -1,0 +1,131 @@
+"""``driftloc-service``: serve the API, migrate the database, register models, write the
+OpenAPI document."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+
+from service.db import make_engine, make_sessionmaker
+from service.errors import ServiceError
+from service.migrate import upgrade
+from service.registry import ModelCache, ModelRegistry
+from service.settings import Settings, get_settings
+
+log = logging.getLogger("service.cli")
+
+
+def _registry(settings: Settings) -> ModelRegistry:
+    return ModelRegistry(settings.model_dir, ModelCache(settings.model_cache_size))
+
+
+def migrate(settings: Settings, *, sample: bool) -> None:
+    """Migrate the database to the newest schema; with ``sample``, register the sample model
+    when no model is registered yet."""
+    engine = make_engine(settings.database_url, pool_size=1)
+    try:
+        upgrade(engine)
+        log.info("database %s is at the newest schema", engine.url.render_as_string())
+        if sample:
+            from service.sample import register_sample
+
+            with make_sessionmaker(engine)() as session:
+                record = register_sample(session, _registry(settings))
+            if record is not None:
+                log.info("registered the sample model %s (%s)", record.id, record.artifact_path)
+    finally:
+        engine.dispose()
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    settings = get_settings()
+    if settings.should_bootstrap:
+        migrate(settings, sample=True)
+    uvicorn.run(
+        "service.app:create_app", factory=True, host=args.host, port=args.port,
+        workers=args.workers or settings.workers, access_log=not args.no_access_log,
+        log_level=args.log_level,
+    )
+    return 0
+
+
+def cmd_migrate(args: argparse.Namespace) -> int:
+    migrate(get_settings(), sample=args.sample)
+    return 0
+
+
+def cmd_register(args: argparse.Namespace) -> int:
+    from service.schemas import ModelOut
+
+    settings = get_settings()
+    engine = make_engine(settings.database_url, pool_size=1)
+    registry = _registry(settings)
+    try:
+        with make_sessionmaker(engine)() as session:
+            record, created = registry.register(session, args.path)
+            out = ModelOut.from_row(record, loaded=True)
+    except ServiceError as exc:
+        print(f"driftloc-service: {exc.detail}", file=sys.stderr)
+        return 1
+    finally:
+        engine.dispose()
+    print(json.dumps({"created": created, **out.model_dump(mode="json")}, indent=2))
+    return 0
+
+
+def cmd_openapi(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from service.app import create_app
+    from service.openapi import SPEC_PATH, is_current, write_spec
+
+    app = create_app(Settings(database_url="sqlite://"))
+    path = Path(args.output) if args.output else SPEC_PATH
+    if args.check:
+        if is_current(app, path):
+            return 0
+        print(f"{path} is stale: run `driftloc-service openapi`", file=sys.stderr)
+        return 1
+    print(write_spec(app, path))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="driftloc-service", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("serve", help="run the HTTP API (uvicorn)")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default DRIFTLOC_WORKERS, 1)")
+    s.add_argument("--log-level", default="info")
+    s.add_argument("--no-access-log", action="store_true")
+    s.set_defaults(func=cmd_serve)
+    m = sub.add_parser("migrate", help="create or update the database schema (Alembic)")
+    m.add_argument("--sample", action="store_true",
+                   help="also build and register the shipped sample model if no model is "
+                   "registered")
+    m.set_defaults(func=cmd_migrate)
+    r = sub.add_parser("register", help="register a built model artifact (verified)")
+    r.add_argument("path", help="model directory (absolute or relative to DRIFTLOC_MODEL_DIR)")
+    r.set_defaults(func=cmd_register)
+    o = sub.add_parser("openapi", help="write openapi/openapi.json from the app")
+    o.add_argument("--check", action="store_true", help="only check that the file is current")
+    o.add_argument("--output", help="where to write (default openapi/openapi.json)")
+    o.set_defaults(func=cmd_openapi)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

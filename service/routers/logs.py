@@ -1,0 +1,131 @@
+"""``/drifters/{id}/logs``: upload a compass log, read stored logs and their tracks."""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Annotated, Any
+
+import anyio
+import numba
+from fastapi import APIRouter, Depends, Header, Query, Request, Response
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
+from sqlalchemy.orm import Session
+
+from driftloc.log import CompassLog
+from service import fleet, tracks
+from service.deps import Services, ServicesDep, SessionDep, require
+from service.errors import problem_responses
+from service.ingest import IngestResult, ingest_log
+from service.pagination import link_header, next_url
+from service.routers.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, LogIdPath
+from service.schemas import LogDetail, LogOut, Page, TrackFeature
+
+router = APIRouter(tags=["logs"])
+read = [Depends(require("operator", "admin"))]
+
+_LOG_BODY: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "description": "the compass log (see driftloc.log.CompassLog)",
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/CompassLog"}}},
+    }
+}
+
+
+def parse_log(raw: bytes, max_steps: int) -> CompassLog:
+    """Validate an uploaded body (JSON) into a :class:`CompassLog` under the service's limit."""
+    try:
+        return CompassLog.model_validate_json(raw, context={"max_steps": max_steps})
+    except ValidationError as exc:
+        raise RequestValidationError(
+            [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False)]
+        ) from exc
+
+
+def _ingest(services: Services, session: Session, drifter_id: str, log: CompassLog,
+            raw: str) -> IngestResult:
+    numba.set_num_threads(min(services.settings.numba_threads, numba.config.NUMBA_NUM_THREADS))
+    return ingest_log(session, services.registry, drifter_id, log, raw=raw,
+                      options=services.ingest_options)
+
+
+@router.post(
+    "/drifters/{drifter_id}/logs",
+    status_code=201,
+    response_model=LogOut,
+    dependencies=[Depends(require("drifter", "admin"))],
+    openapi_extra=_LOG_BODY,
+    responses={
+        201: {"description": "localized: the track summary; its URL in Location",
+              "headers": {"Location": {"schema": {"type": "string"}}}},
+        **problem_responses(409, 413, 422, 503),
+    },
+)
+async def post_log(
+    drifter_id: DrifterIdPath, request: Request, response: Response, services: ServicesDep,
+    session: SessionDep,
+) -> LogOut:
+    """Localize a compass log and store it with its track.
+
+    The model is the one whose region contains ``start``, whose depth equals ``depth_m`` and
+    whose valid window contains ``start_time``. Without one the answer is 422 naming what is
+    missing (``missing``: region, depth, date) and the log is stored as ``unmatched``. Posting
+    the same ``log_id`` again with the same content returns the stored result; other content
+    under the same ``log_id`` is 409.
+    """
+    raw = await request.body()
+    log = parse_log(raw, services.settings.max_log_steps)
+    result = await anyio.to_thread.run_sync(
+        partial(_ingest, services, session, drifter_id, log, raw.decode("utf-8", "replace")),
+        limiter=services.limiter,
+    )
+    response.headers["Location"] = result.log.url
+    if result.replayed:
+        response.headers["Idempotent-Replayed"] = "true"
+    return result.log
+
+
+@router.get(
+    "/drifters/{drifter_id}/logs", response_model=Page[LogOut], dependencies=read,
+    responses=problem_responses(404, 422),
+)
+def list_logs(
+    drifter_id: DrifterIdPath, request: Request, response: Response, session: SessionDep,
+    limit: Limit = DEFAULT_PAGE, cursor: Cursor = None,
+) -> Page[LogOut]:
+    """The drifter's logs by start time, with status and result."""
+    items, nxt = fleet.list_logs(session, drifter_id, limit=limit, cursor=cursor)
+    link = next_url(request.url, nxt)
+    response.headers.update(link_header(link))
+    return Page[LogOut](items=items, next=link)
+
+
+@router.get(
+    "/drifters/{drifter_id}/logs/{log_id}", response_model=LogDetail, dependencies=read,
+    responses=problem_responses(404, 422),
+)
+def get_log(drifter_id: DrifterIdPath, log_id: LogIdPath, session: SessionDep) -> LogDetail:
+    """One stored log: status, result or problem, and the upload verbatim."""
+    return fleet.log_detail(session, fleet.get_log_row(session, drifter_id, log_id))
+
+
+@router.get(
+    "/drifters/{drifter_id}/logs/{log_id}/track",
+    response_class=tracks.GeoJSONResponse,
+    response_model=TrackFeature,
+    dependencies=read,
+    responses={**tracks.TRACK_RESPONSES, **problem_responses(404, 406, 422)},
+)
+def get_log_track(
+    drifter_id: DrifterIdPath,
+    log_id: LogIdPath,
+    session: SessionDep,
+    format: Annotated[tracks.TrackFormat | None, Query(description="overrides Accept")] = None,
+    accept: Annotated[str | None, Header(include_in_schema=False)] = None,
+) -> Response:
+    """The track of one log (empty until the log is processed)."""
+    fmt = tracks.negotiate(format, accept)
+    row = fleet.get_log_row(session, drifter_id, log_id)
+    return tracks.track_response(drifter_id, tracks.read_track(session, drifter_id, log_pk=row.id),
+                                 fmt)

@@ -1,0 +1,62 @@
+"""``/models``: the registry of built model artifacts."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Request, Response
+from sqlalchemy import select
+
+from service.deps import ServicesDep, SessionDep, require
+from service.errors import problem_responses
+from service.models import ModelRecord
+from service.pagination import Keyset, link_header, next_url, parse_datetime, parse_str
+from service.routers.params import DEFAULT_PAGE, Cursor, Limit, ModelIdPath
+from service.schemas import ModelDetail, ModelOut, Page, RegisterModel
+
+router = APIRouter(tags=["models"])
+MODEL_ORDER = Keyset(columns=(ModelRecord.registered_at, ModelRecord.id),
+                     parsers=(parse_datetime, parse_str))
+
+
+@router.get("/models", response_model=Page[ModelOut], responses=problem_responses(422),
+            dependencies=[Depends(require("operator", "admin"))])
+def list_models(
+    request: Request, response: Response, session: SessionDep, services: ServicesDep,
+    limit: Limit = DEFAULT_PAGE, cursor: Cursor = None,
+) -> Page[ModelOut]:
+    """Registered models, oldest registration first."""
+    rows, nxt = MODEL_ORDER.page(session, select(ModelRecord), limit=limit, cursor=cursor)
+    link = next_url(request.url, nxt)
+    response.headers.update(link_header(link))
+    registry = services.registry
+    return Page[ModelOut](
+        items=[ModelOut.from_row(r, loaded=registry.is_loaded(r)) for r in rows], next=link
+    )
+
+
+@router.get("/models/{model_id}", response_model=ModelDetail,
+            responses=problem_responses(404, 422),
+            dependencies=[Depends(require("operator", "admin"))])
+def get_model(model_id: ModelIdPath, session: SessionDep, services: ServicesDep) -> ModelDetail:
+    """One model with its attractor summary."""
+    record = services.registry.get(session, model_id)
+    return ModelDetail.from_record(record, loaded=services.registry.is_loaded(record))
+
+
+@router.post(
+    "/models", status_code=201, response_model=ModelDetail,
+    dependencies=[Depends(require("admin"))],
+    responses={
+        200: {"description": "already registered (same artifact)", "model": ModelDetail},
+        201: {"description": "registered", "headers": {"Location": {"schema": {"type": "string"}}}},
+        **problem_responses(400, 409, 413, 422),
+    },
+)
+def register_model(
+    body: RegisterModel, response: Response, session: SessionDep, services: ServicesDep
+) -> ModelDetail:
+    """Register a built model artifact by path; every file's checksum is verified first."""
+    record, created = services.registry.register(session, body.path)
+    response.headers["Location"] = f"/models/{record.id}"
+    if not created:
+        response.status_code = 200
+    return ModelDetail.from_record(record, loaded=services.registry.is_loaded(record))
