@@ -1,0 +1,106 @@
+"""Fixtures of the service tests: one migrated database per test run (SQLite, or PostgreSQL
+with ``DRIFTLOC_TEST_DATABASE_URL``), the shipped sample's model, the app and an httpx client
+talking to it in process (ASGI)."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import AsyncIterator, Callable, Iterator
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from fastapi import FastAPI
+
+from driftloc.log import CompassLog
+from driftloc.model import Model, load_model
+from driftloc.simulate import simulate_chain
+from service.app import create_app
+from service.db import make_engine
+from service.migrate import upgrade
+from service.sample import register_sample
+from service.settings import Settings
+from tests.service.dbs import fresh_database
+
+#: a start time inside the sample model's valid window (2024-10-17T01:00Z .. +24 h)
+SAMPLE_START = datetime(2024, 10, 17, 6, 0, tzinfo=UTC)
+
+
+@pytest.fixture(scope="session")
+def anyio_backend() -> str:
+    return "asyncio"
+
+
+@pytest.fixture(scope="session")
+def service_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("service")
+
+
+@pytest.fixture(scope="session")
+def database_url(service_dir: Path) -> Iterator[str]:
+    with fresh_database(service_dir) as url:
+        engine = make_engine(url, pool_size=1)
+        upgrade(engine)
+        engine.dispose()
+        yield url
+
+
+@pytest.fixture(scope="session")
+def settings(database_url: str, service_dir: Path) -> Settings:
+    return Settings(
+        database_url=database_url, model_dir=service_dir / "models", max_body_bytes=200_000,
+        max_log_steps=5_000, inflight_wait_s=10.0, _env_file=None,
+    )
+
+
+@pytest.fixture(scope="session")
+def app(settings: Settings) -> Iterator[FastAPI]:
+    app = create_app(settings)
+    services = app.state.services
+    with services.sessions() as session:
+        register_sample(session, services.registry)
+    yield app
+    services.engine.dispose()
+
+
+@pytest.fixture(scope="session")
+def sample_model(app: FastAPI) -> Model:
+    """The registered sample model, loaded independently of the service."""
+    services = app.state.services
+    with services.sessions() as session:
+        (record,) = services.registry.active(session)
+    return load_model(record.artifact_path)
+
+
+@pytest.fixture
+async def client(app: FastAPI) -> AsyncIterator[httpx.AsyncClient]:
+    transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
+    async with httpx.AsyncClient(transport=transport, base_url="http://service.test") as c:
+        yield c
+
+
+@pytest.fixture
+def drifter_id() -> str:
+    """A drifter id no other test uses (tests share one database)."""
+    return f"d-{uuid.uuid4().hex[:10]}"
+
+
+@pytest.fixture
+def make_log(sample_model: Model) -> Callable[..., CompassLog]:
+    """Simulated logs on the sample model: ``make_log(seed, steps=100, **overrides)``."""
+
+    def _make(seed: int = 0, steps: int = 100, **overrides: Any) -> CompassLog:
+        rng = np.random.default_rng(seed)
+        start = int(rng.integers(sample_model.chain.n))
+        sim = simulate_chain(sample_model.chain, start, steps, rng, start_time=SAMPLE_START)
+        log = sim.to_log(f"log-{seed}")
+        return CompassLog.model_validate({**log.model_dump(), **overrides})
+
+    return _make
+
+
+def body(log: CompassLog) -> dict[str, Any]:
+    return log.model_dump(mode="json")

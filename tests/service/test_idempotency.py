@@ -1,0 +1,125 @@
+"""Uploading the same log twice, concurrently, or with other content under the same id."""
+
+from __future__ import annotations
+
+import anyio
+import pytest
+from sqlalchemy import func, select
+
+from service.models import Log, TrackPoint
+from tests.service.conftest import body
+
+pytestmark = pytest.mark.anyio
+
+
+def stored(app, drifter_id: str) -> tuple[int, int]:
+    """(logs, track points) stored for a drifter."""
+    with app.state.services.sessions() as s:
+        logs = s.scalar(select(func.count()).select_from(Log).where(Log.drifter_id == drifter_id))
+        points = s.scalar(
+            select(func.count()).select_from(TrackPoint).join(Log, Log.id == TrackPoint.log_pk)
+            .where(Log.drifter_id == drifter_id)
+        )
+    return logs, points
+
+
+async def test_same_log_again_returns_the_stored_result(app, client, drifter_id, make_log):
+    log = make_log(20, steps=30)
+    url = f"/drifters/{drifter_id}/logs"
+    first = await client.post(url, json=body(log))
+    assert first.status_code == 201
+    assert "idempotent-replayed" not in first.headers
+    again = await client.post(url, json=body(log))
+    assert again.status_code == 201
+    assert again.headers["idempotent-replayed"] == "true"
+    assert again.json() == first.json()
+    assert stored(app, drifter_id) == (1, 31)
+
+
+async def test_same_log_id_with_other_content_is_a_conflict(app, client, drifter_id, make_log):
+    log = make_log(21, steps=30)
+    url = f"/drifters/{drifter_id}/logs"
+    assert (await client.post(url, json=body(log))).status_code == 201
+    changed = body(log)
+    changed["compass"] = changed["compass"][:-1]
+    r = await client.post(url, json=changed)
+    assert r.status_code == 409
+    assert r.headers["content-type"] == "application/problem+json"
+    problem = r.json()
+    assert problem["type"].endswith("log-conflict") and problem["status"] == 409
+    assert problem["log_url"] == f"{url}/{log.log_id}"
+    assert stored(app, drifter_id) == (1, 31)
+
+
+async def test_same_log_under_another_drifter_is_another_log(app, client, drifter_id, make_log):
+    log = make_log(22, steps=10)
+    for d in (drifter_id, drifter_id + "-b"):
+        assert (await client.post(f"/drifters/{d}/logs", json=body(log))).status_code == 201
+    assert stored(app, drifter_id) == (1, 11)
+    assert stored(app, drifter_id + "-b") == (1, 11)
+
+
+async def test_concurrent_duplicates_are_stored_once(app, client, drifter_id, make_log):
+    log = make_log(23, steps=100)
+    url = f"/drifters/{drifter_id}/logs"
+    responses = []
+
+    async def post() -> None:
+        responses.append(await client.post(url, json=body(log)))
+
+    async with anyio.create_task_group() as tg:
+        for _ in range(8):
+            tg.start_soon(post)
+    assert [r.status_code for r in responses] == [201] * 8, [r.text for r in responses]
+    assert len({r.text for r in responses}) == 1
+    assert sum("idempotent-replayed" not in r.headers for r in responses) == 1
+    assert stored(app, drifter_id) == (1, 101)
+
+
+async def test_concurrent_distinct_logs_are_all_stored(app, client, drifter_id, make_log):
+    logs = [make_log(30 + k, steps=50) for k in range(6)]
+    results = {}
+
+    async def post(log) -> None:
+        r = await client.post(f"/drifters/{drifter_id}/logs", json=body(log))
+        results[log.log_id] = r.status_code
+
+    async with anyio.create_task_group() as tg:
+        for log in logs:
+            tg.start_soon(post, log)
+    assert set(results.values()) == {201}
+    assert stored(app, drifter_id) == (6, 6 * 51)
+    last = max(logs, key=lambda g: g.start_time)
+    r = await client.get(f"/drifters/{drifter_id}")
+    assert r.json()["last_log_id"] in {g.log_id for g in logs if g.start_time == last.start_time}
+
+
+def _stuck(app, drifter_id: str, log, lease_s: float) -> None:
+    """A log stored as received by a request that then vanished (its lease runs lease_s)."""
+    from service.ingest import _store_received, content_hash
+
+    with app.state.services.sessions() as s:
+        assert _store_received(s, drifter_id, log, None, content_hash(log), "dead", lease_s)
+
+
+async def test_log_abandoned_by_a_dead_request_is_taken_over(app, client, drifter_id, make_log):
+    log = make_log(40, steps=10)
+    _stuck(app, drifter_id, log, lease_s=-1.0)  # lease already expired
+    r = await client.post(f"/drifters/{drifter_id}/logs", json=body(log))
+    assert r.status_code == 201, r.text
+    assert r.json()["status"] == "done"
+    assert stored(app, drifter_id) == (1, 11)
+
+
+def test_log_held_by_a_live_request_is_waited_for_then_409(app, drifter_id, make_log):
+    from service.errors import LogInProgress
+    from service.ingest import IngestOptions, ingest_log
+
+    log = make_log(41, steps=10)
+    _stuck(app, drifter_id, log, lease_s=60.0)
+    services = app.state.services
+    with services.sessions() as s, pytest.raises(LogInProgress) as info:
+        ingest_log(s, services.registry, drifter_id, log,
+                   options=IngestOptions(inflight_wait_s=0.1))
+    assert info.value.headers["Retry-After"] == "1"
+    assert stored(app, drifter_id) == (1, 0)
