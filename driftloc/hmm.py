@@ -175,63 +175,95 @@ class Emission:
 # ----------------------------------------------------------------------------------------------
 
 
+#: entries pack ``cell | symbol << SYM_SHIFT`` into one uint32 (cells < 2**28)
+SYM_SHIFT = 28
+CELL_MASK = (1 << SYM_SHIFT) - 1
+MAX_CELLS = 1 << SYM_SHIFT
+
+
+def pack(cells: NDArray[np.integer], symbols: NDArray[np.integer]) -> NDArray[np.uint32]:
+    """Pack cell ids (< 2**28) and symbols 0..8 into uint32 entry codes."""
+    return np.asarray(cells, dtype=np.uint32) | (
+        np.asarray(symbols, dtype=np.uint32) << np.uint32(SYM_SHIFT)
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class Predecessors:
-    """One transition matrix stored by destination (CSC) with E nonzero entries.
+    """One transition matrix stored by destination (CSC), E nonzero entries, for Viterbi.
 
     Attributes:
         ptr: ``(N + 1,)`` int64; the predecessors of cell ``j`` are entries ``ptr[j]:ptr[j+1]``.
-        src: ``(E,)`` int32 source cell of each entry (ascending within a destination).
-        logp: ``(E,)`` float64 ``log P[src, j]``.
-        p: ``(E,)`` float64 ``P[src, j]``.
-        sym: ``(E,)`` int8 true symbol of the transition (emission model dependent).
+        code: ``(E,)`` uint32 ``src | sym << 28``: source cell (ascending within a destination)
+            and the true symbol of the transition ``src -> j``.
+        logp: ``(E,)`` float32 ``log P[src, j]``. Single precision halves the bytes streamed per
+            step (the Viterbi pass is memory bound); scores accumulate in float64 and the log-
+            probability of the decoded path is recomputed exactly in float64.
     """
 
     ptr: NDArray[np.int64]
-    src: NDArray[np.int32]
-    logp: NDArray[np.float64]
-    p: NDArray[np.float64]
-    sym: NDArray[np.int8]
+    code: NDArray[np.uint32]
+    logp: NDArray[np.float32]
+
+    @property
+    def src(self) -> NDArray[np.int64]:
+        """``(E,)`` source cell of each entry."""
+        return (self.code & np.uint32(CELL_MASK)).astype(np.int64)
+
+    @property
+    def sym(self) -> NDArray[np.int8]:
+        """``(E,)`` true symbol of each entry."""
+        return (self.code >> np.uint32(SYM_SHIFT)).astype(np.int8)
 
     @property
     def max_indegree(self) -> int:
         return int(np.diff(self.ptr).max(initial=0))
 
+    @property
+    def nbytes(self) -> int:
+        return int(self.ptr.nbytes + self.code.nbytes + self.logp.nbytes)
+
 
 @dataclass(frozen=True, eq=False)
-class Successors:
-    """One transition matrix stored by source (CSR): ``ptr`` ``(N + 1,)`` int64, ``dst``
-    ``(E,)`` int32, ``p`` ``(E,)`` float64 and ``sym`` ``(E,)`` int8 as in :class:`Predecessors`."""
+class Links:
+    """One transition matrix in compressed form for the forward-backward sums (float64).
+
+    ``ptr`` ``(N + 1,)`` int64 offsets per cell; ``code`` ``(E,)`` uint32 ``other | sym << 28``
+    where ``other`` is the source cell (by-destination storage, forward pass) or the
+    destination cell (by-source storage, backward pass); ``p`` ``(E,)`` float64 probabilities.
+    """
 
     ptr: NDArray[np.int64]
-    dst: NDArray[np.int32]
+    code: NDArray[np.uint32]
     p: NDArray[np.float64]
-    sym: NDArray[np.int8]
+
+
+def _compressed(chain: Chain, record: int, emission: Emission, by: Literal["dst", "src"]
+                ) -> tuple[NDArray[np.int64], NDArray[np.uint32], NDArray[np.float64]]:
+    """``(ptr, code, p)`` of ``chain.P[record]`` stored by destination (CSC) or source (CSR)."""
+    P = chain.P[record]
+    fmt = sp.csc_matrix if by == "dst" else sp.csr_matrix
+    M = fmt(P, dtype=np.float64, copy=True)  # never modify the chain's matrices
+    M.eliminate_zeros()
+    M.sort_indices()
+    ptr = M.indptr.astype(np.int64)
+    other = M.indices.astype(np.int64)
+    own = np.repeat(np.arange(M.shape[0], dtype=np.int64), np.diff(ptr))
+    src, dst = (other, own) if by == "dst" else (own, other)
+    sym = emission.edge_symbols(chain, record, src, dst)
+    return ptr, pack(other, sym), M.data.astype(np.float64)
 
 
 def build_predecessors(chain: Chain, record: int, emission: Emission) -> Predecessors:
     """The :class:`Predecessors` of ``chain.P[record]`` under ``emission`` (vectorised)."""
-    P = sp.csc_matrix(chain.P[record], dtype=np.float64)
-    P.eliminate_zeros()
-    P.sort_indices()
-    ptr = P.indptr.astype(np.int64)
-    src = P.indices.astype(np.int32)
-    dst = np.repeat(np.arange(P.shape[1], dtype=np.int64), np.diff(ptr))
-    sym = emission.edge_symbols(chain, record, src, dst)
-    p = P.data.astype(np.float64)
-    return Predecessors(ptr=ptr, src=src, logp=np.log(p), p=p, sym=sym)
+    ptr, code, p = _compressed(chain, record, emission, "dst")
+    return Predecessors(ptr=ptr, code=code, logp=np.log(p).astype(np.float32))
 
 
-def build_successors(chain: Chain, record: int, emission: Emission) -> Successors:
-    """The :class:`Successors` of ``chain.P[record]`` under ``emission`` (vectorised)."""
-    P = sp.csr_matrix(chain.P[record], dtype=np.float64)
-    P.eliminate_zeros()
-    P.sort_indices()
-    ptr = P.indptr.astype(np.int64)
-    dst = P.indices.astype(np.int32)
-    src = np.repeat(np.arange(P.shape[0], dtype=np.int64), np.diff(ptr))
-    sym = emission.edge_symbols(chain, record, src, dst)
-    return Successors(ptr=ptr, dst=dst, p=P.data.astype(np.float64), sym=sym)
+def build_links(chain: Chain, record: int, emission: Emission, by: Literal["dst", "src"]) -> Links:
+    """The :class:`Links` of ``chain.P[record]``: by destination (forward) or source (backward)."""
+    ptr, code, p = _compressed(chain, record, emission, by)
+    return Links(ptr=ptr, code=code, p=p)
 
 
 class CompassHMM:
@@ -242,27 +274,32 @@ class CompassHMM:
     """
 
     def __init__(self, chain: Chain, emission: Emission | None = None) -> None:
+        if chain.n >= MAX_CELLS:
+            raise ValueError(f"chains of {chain.n} cells are not supported (limit {MAX_CELLS})")
         self.chain = chain
         self.emission = emission if emission is not None else Emission()
         self.Q = self.emission.matrix()
         with np.errstate(divide="ignore"):
             self.logQ = np.log(self.Q)
         self._pred: dict[int, Predecessors] = {}
-        self._succ: dict[int, Successors] = {}
+        self._links: dict[tuple[int, str], Links] = {}
 
     @property
     def n(self) -> int:
         return self.chain.n
 
     def predecessors(self, record: int) -> Predecessors:
+        """Viterbi structure of ``chain.P[record]`` (built once, cached on this instance)."""
         if record not in self._pred:
             self._pred[record] = build_predecessors(self.chain, record, self.emission)
         return self._pred[record]
 
-    def successors(self, record: int) -> Successors:
-        if record not in self._succ:
-            self._succ[record] = build_successors(self.chain, record, self.emission)
-        return self._succ[record]
+    def links(self, record: int, by: Literal["dst", "src"]) -> Links:
+        """Forward (``by="dst"``) or backward (``by="src"``) structure, cached."""
+        key = (record, by)
+        if key not in self._links:
+            self._links[key] = build_links(self.chain, record, self.emission, by)
+        return self._links[key]
 
     def step_records(self, n_steps: int, start_record: int = 0) -> NDArray[np.int64]:
         """``(n_steps,)`` record index of the matrix used for each interval (as
@@ -299,15 +336,15 @@ def _stack(parts: Sequence[Any], names: Sequence[str]) -> tuple[NDArray[np.int64
 
 
 # ----------------------------------------------------------------------------------------------
-# numba kernels
+# numba kernels (entry codes: cell = code & CELL_MASK, symbol = code >> SYM_SHIFT)
 # ----------------------------------------------------------------------------------------------
 
 
 @numba.njit(parallel=True, cache=True)
-def _viterbi_pass(buf, obs, blk, ptr, src, logp, sym, logqt, back):  # pragma: no cover - jit
+def _viterbi_pass(buf, obs, blk, ptr, code, logp, logqt, back):  # pragma: no cover - jit
     """Max-product recursion. ``buf`` (2, N): row 0 holds log pi on entry; after step t the
     scores are in row (t + 1) % 2. ``back`` (T, N) receives predecessor slots. Returns the first
-    step after which every score is -inf, or -1."""
+    step after which every score is -inf, or -1. Ties keep the lowest slot (lowest source id)."""
     n = buf.shape[1]
     for t in range(obs.size):
         cur = buf[t % 2]
@@ -322,33 +359,33 @@ def _viterbi_pass(buf, obs, blk, ptr, src, logp, sym, logqt, back):  # pragma: n
             best = -np.inf
             arg = 0
             for e in range(e0, e1):
-                val = cur[src[e]] + logp[e] + lq[sym[e]]
-                if val > best:
-                    best = val
-                    arg = e - e0
+                c = code[e]
+                val = cur[c & 0x0FFFFFFF] + logp[e] + lq[c >> 28]
+                gt = val > best  # branch-free select: the comparison is unpredictable
+                best = val if gt else best
+                arg = (e - e0) if gt else arg
             nxt[j] = best
             bt[j] = arg
-            if best > -np.inf:
-                alive += 1
+            alive += 1 if best > -np.inf else 0
         if alive == 0:
             return t
     return -1
 
 
 @numba.njit(cache=True)
-def _backtrack(last, back, blk, ptr, src):  # pragma: no cover - jit
+def _backtrack(last, back, blk, ptr, code):  # pragma: no cover - jit
     """Follow predecessor slots back from cell ``last`` at step T; ``(T + 1,)`` int64 path."""
     T = back.shape[0]
     path = np.empty(T + 1, dtype=np.int64)
     path[T] = last
     for t in range(T - 1, -1, -1):
         j = path[t + 1]
-        path[t] = src[ptr[blk[t], j] + np.int64(back[t, j])]
+        path[t] = np.int64(code[ptr[blk[t], j] + np.int64(back[t, j])] & 0x0FFFFFFF)
     return path
 
 
 @numba.njit(parallel=True, cache=True)
-def _forward_pass(buf, obs, blk, ptr, src, p, sym, qt, every, store, scales):  # pragma: no cover
+def _forward_pass(buf, obs, blk, ptr, code, p, qt, every, store, scales):  # pragma: no cover
     """Scaled forward recursion. ``buf`` (2, N): row 0 holds a normalised alpha_0 on entry;
     after step t the normalised alpha_{t+1} is in row (t + 1) % 2 and its pre-normalisation sum
     in ``scales[t]``. When ``(t + 1) % every == 0`` alpha_{t+1} is copied to
@@ -363,7 +400,8 @@ def _forward_pass(buf, obs, blk, ptr, src, p, sym, qt, every, store, scales):  #
         for j in prange(n):
             acc = 0.0
             for e in range(ptr[b, j], ptr[b, j + 1]):
-                acc += cur[src[e]] * p[e] * qr[sym[e]]
+                c = code[e]
+                acc += cur[c & 0x0FFFFFFF] * p[e] * qr[c >> 28]
             nxt[j] = acc
             total += acc
         scales[t] = total
@@ -380,7 +418,7 @@ def _forward_pass(buf, obs, blk, ptr, src, p, sym, qt, every, store, scales):  #
 
 
 @numba.njit(parallel=True, cache=True)
-def _backward_block(out, alphas, obs, blk, ptr, dst, p, sym, qt, scales):  # pragma: no cover
+def _backward_block(out, alphas, obs, blk, ptr, code, p, qt, scales):  # pragma: no cover
     """Scaled backward recursion over K steps. ``out`` (K + 1, N): row K holds beta at the block
     end on entry; rows K-1..0 receive beta_t, set to 0 where ``alphas[k]`` (the forward vector)
     is 0 (such cells cannot carry posterior mass; this also keeps beta finite)."""
@@ -396,7 +434,8 @@ def _backward_block(out, alphas, obs, blk, ptr, dst, p, sym, qt, scales):  # pra
             if a[i] > 0.0:
                 acc = 0.0
                 for e in range(ptr[b, i], ptr[b, i + 1]):
-                    acc += p[e] * qr[sym[e]] * nxt[dst[e]]
+                    c = code[e]
+                    acc += p[e] * qr[c >> 28] * nxt[c & 0x0FFFFFFF]
                 cur[i] = acc * inv
             else:
                 cur[i] = 0.0
@@ -498,14 +537,14 @@ def viterbi(
     end = _check_end(end_log, hmm.n)
     used, blk = _plan(hmm, obs.size, start_record)
     preds = [hmm.predecessors(r) for r in used]
-    ptr, (src, logp, sym) = _stack(preds, ("src", "logp", "sym"))
+    ptr, (code, logp) = _stack(preds, ("code", "logp"))
     max_in = max(pr.max_indegree for pr in preds)
     back = np.empty((obs.size, hmm.n), dtype=_slot_dtype(max_in))
     buf = np.empty((2, hmm.n), dtype=np.float64)
     with np.errstate(divide="ignore"):
         buf[0] = np.log(pi)
     logqt = np.ascontiguousarray(hmm.logQ.T)
-    dead = _viterbi_pass(buf, obs, blk, ptr, src, logp, sym, logqt, back)
+    dead = _viterbi_pass(buf, obs, blk, ptr, code, logp, logqt, back)
     if dead >= 0:
         raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
     final = buf[obs.size % 2]
@@ -518,8 +557,10 @@ def viterbi(
             step, "compass log impossible under the model: no cell allowed by the end fix is "
             f"reachable after the last reading (step {step})"
         )
-    path = _backtrack(last, back, blk, ptr, src)
-    return ViterbiResult(path=path, log_probability=float(final[last]))
+    path = _backtrack(last, back, blk, ptr, code)
+    del back
+    exact = _path_log_probability(hmm, obs, pi, path, end, start_record)
+    return ViterbiResult(path=path, log_probability=exact)
 
 
 def path_log_probability(
@@ -532,22 +573,33 @@ def path_log_probability(
     start_record: int = 0,
     emission: Emission | None = None,
 ) -> float:
-    """Joint log-probability of one ``(T + 1,)`` path and the readings (``-inf`` if impossible):
-    the quantity :func:`viterbi` maximises."""
+    """Joint log-probability (float64) of one ``(T + 1,)`` path and the readings, ``-inf`` if
+    impossible: the quantity :func:`viterbi` maximises."""
     hmm = _as_hmm(model, emission)
     obs = _check_obs(observations)
     pi = _check_start(start_prob, hmm.n)
     x = np.asarray(path, dtype=np.int64)
     if x.shape != (obs.size + 1,):
         raise ValueError(f"path must have T + 1 = {obs.size + 1} cells, got shape {x.shape}")
+    if x.min() < 0 or x.max() >= hmm.n:
+        raise ValueError(f"path cells must be in [0, {hmm.n})")
+    return _path_log_probability(hmm, obs, pi, x, _check_end(end_log, hmm.n), start_record)
+
+
+def _path_log_probability(hmm: CompassHMM, obs: NDArray[np.int8], pi: NDArray[np.float64],
+                          x: NDArray[np.int64], end: NDArray[np.float64] | None,
+                          start_record: int) -> float:
     recs = hmm.step_records(obs.size, start_record)
+    src, dst = x[:-1], x[1:]
+    pij = np.zeros(obs.size, dtype=np.float64)
+    sym = np.zeros(obs.size, dtype=np.int8)
+    for r in np.unique(recs):
+        sel = np.flatnonzero(recs == r)
+        pij[sel] = np.asarray(hmm.chain.P[int(r)][src[sel], dst[sel]]).ravel()
+        sym[sel] = hmm.emission.edge_symbols(hmm.chain, int(r), src[sel], dst[sel])
     with np.errstate(divide="ignore"):
-        total = float(np.log(pi[x[0]]))
-        for t in range(obs.size):
-            pij = float(hmm.chain.P[int(recs[t])][x[t], x[t + 1]])
-            s = hmm.emission.edge_symbols(hmm.chain, int(recs[t]), x[t : t + 1], x[t + 1 : t + 2])
-            total += float(np.log(pij)) + float(hmm.logQ[int(s[0]), int(obs[t])])
-    end = _check_end(end_log, hmm.n)
+        total = float(np.log(pi[x[0]])) + float(np.sum(np.log(pij)))
+    total += float(np.sum(hmm.logQ[sym, obs]))
     if end is not None:
         total += float(end[x[-1]])
     return total
@@ -681,8 +733,8 @@ def forward_backward(
             )
         dense = np.zeros((T + 1, n), dtype=np.float32)
     used, blk = _plan(hmm, T, start_record)
-    ptr_f, (src, p_f, sym_f) = _stack([hmm.predecessors(r) for r in used], ("src", "p", "sym"))
-    ptr_b, (dst, p_b, sym_b) = _stack([hmm.successors(r) for r in used], ("dst", "p", "sym"))
+    ptr_f, (code_f, p_f) = _stack([hmm.links(r, "dst") for r in used], ("code", "p"))
+    ptr_b, (code_b, p_b) = _stack([hmm.links(r, "src") for r in used], ("code", "p"))
     qt = np.ascontiguousarray(hmm.Q.T)
 
     K = max(1, math.isqrt(T + 1) + (0 if math.isqrt(T + 1) ** 2 == T + 1 else 1))
@@ -692,7 +744,7 @@ def forward_backward(
     buf = np.empty((2, n), dtype=np.float64)
     buf[0] = pi
     scales = np.empty(T, dtype=np.float64)
-    dead = _forward_pass(buf, obs, blk, ptr_f, src, p_f, sym_f, qt, K, store, scales)
+    dead = _forward_pass(buf, obs, blk, ptr_f, code_f, p_f, qt, K, store, scales)
     if dead >= 0:
         raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
     alpha_T = buf[T % 2].copy()
@@ -715,11 +767,11 @@ def forward_backward(
             buf2 = np.empty((2, n), dtype=np.float64)
             buf2[0] = store[k]
             sc = np.empty(m - 1, dtype=np.float64)
-            _forward_pass(buf2, obs[s : e - 1], blk[s : e - 1], ptr_f, src, p_f, sym_f, qt, 1,
+            _forward_pass(buf2, obs[s : e - 1], blk[s : e - 1], ptr_f, code_f, p_f, qt, 1,
                           alphas, sc)
         out = np.empty((m + 1, n), dtype=np.float64)
         out[m] = beta_next
-        _backward_block(out, alphas, obs[s:e], blk[s:e], ptr_b, dst, p_b, sym_b, qt, scales[s:e])
+        _backward_block(out, alphas, obs[s:e], blk[s:e], ptr_b, code_b, p_b, qt, scales[s:e])
         gam = _normalise_rows(alphas * out[:m])
         for i in range(m):
             summ.add(s + i, gam[i])

@@ -1,0 +1,641 @@
+"""The compass HMM: Viterbi and forward-backward against brute force and hmmlearn, start and end
+fixes, impossible logs, time-varying chains, localize() and its GeoJSON."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from datetime import timedelta
+from typing import Any
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from driftloc.analysis import Groups, analyze
+from driftloc.cellmap import Chain, build_chain
+from driftloc.cells import CellGrid
+from driftloc.compass import IDLE, SYMBOLS
+from driftloc.errors import ImpossibleLogError, LogError
+from driftloc.geo import LocalProjection
+from driftloc.hmm import (
+    CompassHMM,
+    Emission,
+    credible_region,
+    end_log_weights,
+    forward_backward,
+    localize,
+    path_log_probability,
+    start_distribution,
+    viterbi,
+)
+from driftloc.log import CompassLog
+from driftloc.roms import read_layer
+
+SETTINGS = settings(max_examples=40, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+
+# ---------------------------------------------------------------------------------------------
+# tiny models
+# ---------------------------------------------------------------------------------------------
+
+
+def regular_grid(ny: int, nx: int, cell_m: float = 1000.0) -> CellGrid:
+    iy, ix = np.divmod(np.arange(ny * nx, dtype=np.int64), nx)
+    proj = LocalProjection(-124.0, 44.0)
+    x = (ix * cell_m).astype(np.float64)
+    y = (iy * cell_m).astype(np.float64)
+    lon, lat = proj.inverse(x, y)
+    return CellGrid(shape=(ny, nx), index=np.arange(ny * nx, dtype=np.int64), lon=lon, lat=lat,
+                    x=x, y=y, dx=np.full(ny * nx, cell_m), dy=np.full(ny * nx, cell_m),
+                    projection=proj)
+
+
+def make_chain(grid: CellGrid, mats: list[np.ndarray], u: np.ndarray | None = None,
+               v: np.ndarray | None = None, dt: float = 3600.0) -> Chain:
+    n_rec = len(mats)
+    n = grid.n
+    u = np.zeros((n_rec, n)) if u is None else u
+    v = np.zeros((n_rec, n)) if v is None else v
+    step = np.timedelta64(int(dt), "s")
+    times = np.datetime64("2024-01-01T00:00:00", "s") + np.arange(n_rec) * step
+    return Chain(grid=grid, P=tuple(sp.csr_matrix(m) for m in mats), u=u, v=v, times=times, dt=dt,
+                 r=0.8, rule="test", boundary="flow", samples=1, depth=0.0)
+
+
+def random_chain(seed: int, ny: int, nx: int, n_records: int = 1, density: float = 0.4) -> Chain:
+    """Random sparse row-stochastic matrices (every row has >= 1 entry) and random currents."""
+    rng = np.random.default_rng(seed)
+    grid = regular_grid(ny, nx)
+    n = grid.n
+    mats = []
+    for _ in range(n_records):
+        mask = rng.random((n, n)) < density
+        mask[np.arange(n), rng.integers(0, n, n)] = True
+        w = np.where(mask, rng.random((n, n)) + 0.05, 0.0)
+        mats.append(w / w.sum(axis=1, keepdims=True))
+    u = rng.normal(0.0, 0.3, (n_records, n))
+    v = rng.normal(0.0, 0.3, (n_records, n))
+    return make_chain(grid, mats, u, v)
+
+
+def brute_force(hmm: CompassHMM, obs: np.ndarray, pi: np.ndarray, end_log: np.ndarray | None,
+                start_record: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """All paths ``(M, T + 1)`` and their joint log-probabilities ``(M,)``."""
+    n, T = hmm.n, obs.size
+    paths = np.array(list(itertools.product(range(n), repeat=T + 1)), dtype=np.int64)
+    recs = [min(start_record + t, len(hmm.chain.P) - 1) for t in range(T)]  # Chain.transition
+    with np.errstate(divide="ignore"):
+        lp = np.log(pi[paths[:, 0]])
+        for t in range(T):
+            P = hmm.chain.P[int(recs[t])].toarray()
+            a, b = paths[:, t], paths[:, t + 1]
+            sym = hmm.emission.edge_symbols(hmm.chain, int(recs[t]), a, b)
+            lp = lp + np.log(P[a, b]) + hmm.logQ[sym, obs[t]]
+    if end_log is not None:
+        lp = lp + end_log[paths[:, -1]]
+    return paths, lp
+
+
+def random_problem(seed: int, kind: str) -> tuple[CompassHMM, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed + 1000)
+    ny, nx = [(1, 3), (2, 2), (1, 4), (2, 3)][seed % 4]
+    chain = random_chain(seed, ny, nx, n_records=1 + seed % 3)
+    T = int(rng.integers(1, 5))
+    obs = rng.integers(0, 9, T).astype(np.int8)
+    pi = rng.random(chain.n) * (rng.random(chain.n) < 0.7)
+    pi[rng.integers(0, chain.n)] += 0.1
+    return CompassHMM(chain, Emission(kind=kind, q=float(rng.uniform(0.3, 0.9)))), obs, pi
+
+
+# ---------------------------------------------------------------------------------------------
+# emission model
+# ---------------------------------------------------------------------------------------------
+
+
+def test_default_emission_matrix() -> None:
+    em = Emission()
+    Q = em.matrix()
+    assert Q.shape == (9, 9)
+    np.testing.assert_allclose(Q.sum(axis=1), 1.0, atol=1e-15)
+    assert np.all(Q > 0)
+    for s in range(8):
+        assert Q[s, s] == pytest.approx(0.8)
+        assert Q[s, (s + 1) % 8] == pytest.approx(em.neighbour_probability)
+        assert Q[s, (s - 1) % 8] == pytest.approx(em.neighbour_probability)
+        assert Q[s, (s + 4) % 8] == pytest.approx(0.005)
+        assert Q[s, IDLE] == pytest.approx(0.02)
+        # the adjacent sectors are more likely than any other wrong reading
+        others = np.delete(Q[s], [s, (s + 1) % 8, (s - 1) % 8])
+        assert Q[s, (s + 1) % 8] > others.max()
+    assert Q[IDLE, IDLE] == pytest.approx(0.8)
+    np.testing.assert_allclose(Q[IDLE, :8], 0.025)
+
+
+def test_emission_validation() -> None:
+    with pytest.raises(ValueError, match="kind"):
+        Emission(kind="gps")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="exceeds 1"):
+        Emission(q=0.95, p_idle=0.05, floor=0.01)
+    with pytest.raises(ValueError, match="q must be a probability"):
+        Emission(q=1.5)
+    with pytest.raises(ValueError, match="idle_fraction"):
+        Emission(idle_fraction=-1.0)
+    Q = Emission(q=1.0, p_idle=0.0, floor=0.0, q_idle=1.0).matrix()
+    np.testing.assert_array_equal(Q, np.eye(9))
+
+
+def test_flow_symbols() -> None:
+    grid = regular_grid(1, 4, cell_m=1000.0)
+    u = np.array([[0.5, 0.0, 0.1, -0.5]])  # m/s; dt = 3600 s: 1800 m, 0, 360 m, -1800 m
+    v = np.array([[0.0, 0.5, 0.0, -0.5]])
+    chain = make_chain(grid, [np.eye(4)], u, v)
+    sym = Emission(kind="flow").state_symbols(chain, 0)
+    assert [SYMBOLS[s] for s in sym] == ["E", "N", "idle", "SW"]
+    # a smaller idle fraction lets the slow cell read its direction
+    assert SYMBOLS[Emission(kind="flow", idle_fraction=0.3).state_symbols(chain, 0)[2]] == "E"
+
+
+# ---------------------------------------------------------------------------------------------
+# Viterbi and forward-backward against brute force
+# ---------------------------------------------------------------------------------------------
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), kind=st.sampled_from(["move", "flow"]),
+       use_end=st.booleans())
+def test_viterbi_equals_brute_force(seed: int, kind: str, use_end: bool) -> None:
+    hmm, obs, pi = random_problem(seed, kind)
+    rng = np.random.default_rng(seed)
+    end = -rng.exponential(2.0, hmm.n) if use_end else None
+    start_record = int(rng.integers(0, len(hmm.chain.P)))
+    paths, lp = brute_force(hmm, obs, pi / pi.sum(), end, start_record)
+    res = viterbi(hmm, obs, pi, end_log=end, start_record=start_record)
+    assert res.path.shape == (obs.size + 1,) and res.path.dtype == np.int64
+    assert res.log_probability == pytest.approx(lp.max(), abs=1e-9)
+    # the returned path really has the returned probability (ties may pick another argmax)
+    own = path_log_probability(hmm, obs, pi, res.path, end_log=end, start_record=start_record)
+    assert own == pytest.approx(res.log_probability, abs=1e-12)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), kind=st.sampled_from(["move", "flow"]),
+       use_end=st.booleans())
+def test_forward_backward_equals_brute_force(seed: int, kind: str, use_end: bool) -> None:
+    hmm, obs, pi = random_problem(seed, kind)
+    rng = np.random.default_rng(seed)
+    end = -rng.exponential(2.0, hmm.n) if use_end else None
+    start_record = int(rng.integers(0, len(hmm.chain.P)))
+    paths, lp = brute_force(hmm, obs, pi / pi.sum(), end, start_record)
+    w = np.exp(lp)
+    total = w.sum()
+    post = forward_backward(hmm, obs, pi, end_log=end, start_record=start_record,
+                            marginals=True, path=paths[int(np.argmax(lp))])
+    assert post.log_likelihood == pytest.approx(np.log(total), abs=1e-9)
+    assert post.marginals is not None and post.marginals.shape == (obs.size + 1, hmm.n)
+    for t in range(obs.size + 1):
+        exact = np.bincount(paths[:, t], weights=w, minlength=hmm.n) / total
+        np.testing.assert_allclose(post.marginals[t], exact, atol=1e-6)
+    np.testing.assert_allclose(post.marginals.sum(axis=1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(post.final, np.bincount(paths[:, -1], weights=w, minlength=hmm.n)
+                               / total, atol=1e-12)
+    assert post.path_prob is not None
+    best = paths[int(np.argmax(lp))]
+    np.testing.assert_allclose(post.path_prob, post.marginals[np.arange(obs.size + 1), best],
+                               atol=1e-6)
+
+
+def test_checkpointed_forward_backward_on_a_longer_log() -> None:
+    """T = 30 spans several checkpoint blocks (K = 6); compare with a dense reference."""
+    chain = random_chain(7, 2, 3, n_records=2, density=0.5)
+    hmm = CompassHMM(chain)
+    rng = np.random.default_rng(3)
+    T = 30
+    obs = rng.integers(0, 9, T).astype(np.int8)
+    pi = np.full(chain.n, 1.0 / chain.n)
+    end = -rng.exponential(1.0, chain.n)
+    # dense reference forward-backward without scaling tricks (small T keeps it finite)
+    recs = [min(t, 1) for t in range(T)]
+    Ms = []
+    for t in range(T):
+        P = chain.P[int(recs[t])].toarray()
+        a, b = np.meshgrid(np.arange(chain.n), np.arange(chain.n), indexing="ij")
+        sym = hmm.emission.edge_symbols(chain, int(recs[t]), a.ravel(), b.ravel()).reshape(a.shape)
+        Ms.append(P * hmm.Q[sym, obs[t]])
+    alpha = [pi]
+    for M in Ms:
+        alpha.append(alpha[-1] @ M)
+    beta = [np.exp(end)]
+    for M in reversed(Ms):
+        beta.insert(0, M @ beta[0])
+    total = float(alpha[-1] @ beta[-1])
+    post = forward_backward(hmm, obs, pi, end_log=end, marginals=True)
+    assert post.log_likelihood == pytest.approx(np.log(total), rel=1e-10)
+    for t in range(T + 1):
+        np.testing.assert_allclose(post.marginals[t], alpha[t] * beta[t] / total, atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# hmmlearn
+# ---------------------------------------------------------------------------------------------
+
+
+def hmmlearn_model(hmm: CompassHMM, pi: np.ndarray) -> Any:
+    """hmmlearn CategoricalHMM of the state-emission ("flow") model. Our last state emits
+    nothing, theirs emits the last of T + 1 symbols: symbol 9, with probability 1/2 from every
+    state, all other emission probabilities halved; their log-probabilities are ours plus
+    (T + 1) log(1/2)."""
+    from hmmlearn.hmm import CategoricalHMM
+
+    n = hmm.n
+    sym = hmm.emission.state_symbols(hmm.chain, 0)
+    B = np.zeros((n, 10))
+    B[:, :9] = 0.5 * hmm.Q[sym]
+    B[:, 9] = 0.5
+    model = CategoricalHMM(n_components=n, n_features=10, init_params="", params="")
+    model.startprob_ = pi / pi.sum()
+    model.transmat_ = hmm.chain.P[0].toarray()
+    model.emissionprob_ = B
+    return model
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_viterbi_and_likelihood_equal_hmmlearn(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    ny, nx = int(rng.integers(1, 4)), int(rng.integers(2, 6))
+    chain = random_chain(seed, ny, nx, density=float(rng.uniform(0.2, 0.8)))
+    hmm = CompassHMM(chain, Emission(kind="flow"))
+    T = int(rng.integers(1, 25))
+    obs = rng.integers(0, 9, T).astype(np.int8)
+    pi = rng.random(chain.n) + 0.01
+    model = hmmlearn_model(hmm, pi)
+    X = np.append(obs, 9).reshape(-1, 1)
+    their_lp, their_path = model.decode(X, algorithm="viterbi")
+    shift = (T + 1) * np.log(0.5)
+    ours = viterbi(hmm, obs, pi)
+    assert ours.log_probability + shift == pytest.approx(their_lp, abs=1e-8)
+    theirs_in_ours = path_log_probability(hmm, obs, pi, their_path)
+    assert theirs_in_ours + shift == pytest.approx(their_lp, abs=1e-8)
+    post = forward_backward(hmm, obs, pi, marginals=True)
+    assert post.log_likelihood + shift == pytest.approx(model.score(X), abs=1e-8)
+    np.testing.assert_allclose(post.marginals, model.predict_proba(X), atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# impossible logs, back-pointer width, time-varying chains
+# ---------------------------------------------------------------------------------------------
+
+PERFECT = Emission(q=1.0, p_idle=0.0, floor=0.0, q_idle=1.0)
+
+
+def eastward_line(n: int = 6) -> Chain:
+    """1 x n cells, each moves one cell east (the last one stays)."""
+    P = np.zeros((n, n))
+    P[np.arange(n - 1), np.arange(1, n)] = 1.0
+    P[n - 1, n - 1] = 1.0
+    return make_chain(regular_grid(1, n), [P])
+
+
+def test_impossible_log_names_the_step() -> None:
+    hmm = CompassHMM(eastward_line(), PERFECT)
+    pi = np.eye(6)[0]
+    obs = np.array([2, 2, 6, 2], dtype=np.int8)  # E E W E
+    with pytest.raises(ImpossibleLogError, match="step 2") as info:
+        viterbi(hmm, obs, pi)
+    assert info.value.step == 2
+    with pytest.raises(ImpossibleLogError) as info2:
+        forward_backward(hmm, obs, pi)
+    assert info2.value.step == 2
+    # E then idle: from cell 1 the only move is east, so idle is impossible at step 1
+    with pytest.raises(ImpossibleLogError) as info3:
+        viterbi(hmm, np.array([2, 8], dtype=np.int8), pi)
+    assert info3.value.step == 1
+    # a possible log on the same model
+    res = viterbi(hmm, np.array([2, 2, 2], dtype=np.int8), pi)
+    np.testing.assert_array_equal(res.path, [0, 1, 2, 3])
+    assert res.log_probability == pytest.approx(0.0)
+
+
+def test_unreachable_end_fix_is_impossible() -> None:
+    hmm = CompassHMM(eastward_line(), PERFECT)
+    end = np.full(6, -np.inf)
+    end[5] = 0.0  # must end in cell 5, but two steps from cell 0 reach cell 2
+    with pytest.raises(ImpossibleLogError, match="end fix") as info:
+        viterbi(hmm, np.array([2, 2], dtype=np.int8), np.eye(6)[0], end_log=end)
+    assert info.value.step == 1
+    with pytest.raises(ImpossibleLogError, match="end fix"):
+        forward_backward(hmm, np.array([2, 2], dtype=np.int8), np.eye(6)[0], end_log=end)
+
+
+def test_wide_in_degree_uses_uint16_slots() -> None:
+    """300 cells all flowing into cell 0: slots up to 299 need 16 bits."""
+    n = 300
+    P = np.zeros((n, n))
+    P[:, 0] = 1.0
+    chain = make_chain(regular_grid(1, n), [P])
+    hmm = CompassHMM(chain, Emission())
+    assert hmm.predecessors(0).max_indegree == n
+    pi = np.eye(n)[290]
+    res = viterbi(hmm, np.array([6, 8], dtype=np.int8), pi)  # W then idle
+    np.testing.assert_array_equal(res.path, [290, 0, 0])
+    assert res.log_probability == pytest.approx(np.log(0.8) + np.log(0.8))
+
+
+def test_time_varying_chain_uses_each_record() -> None:
+    """Record 0 moves everything east, record 1 everything north, record 2 keeps still."""
+    grid = regular_grid(3, 3)
+    n = grid.n
+    east = np.zeros((n, n))
+    north = np.zeros((n, n))
+    still = np.eye(n)
+    for c in range(n):
+        iy, ix = divmod(c, 3)
+        east[c, iy * 3 + min(ix + 1, 2)] = 1.0
+        north[c, min(iy + 1, 2) * 3 + ix] = 1.0
+    chain = make_chain(grid, [east, north, still])
+    hmm = CompassHMM(chain, PERFECT)
+    pi = np.eye(n)[0]
+    res = viterbi(hmm, np.array([2, 0, 8, 8], dtype=np.int8), pi)  # E, N, idle, idle (held)
+    np.testing.assert_array_equal(res.path, [0, 1, 4, 4, 4])
+    # starting at record 1 the first move is north
+    res1 = viterbi(hmm, np.array([0, 8], dtype=np.int8), pi, start_record=1)
+    np.testing.assert_array_equal(res1.path, [0, 3, 3])
+    # the frozen reading of the same log (record 0 only) is impossible
+    frozen = CompassHMM(make_chain(grid, [east]), PERFECT)
+    with pytest.raises(ImpossibleLogError) as info:
+        viterbi(frozen, np.array([2, 0], dtype=np.int8), pi)
+    assert info.value.step == 1
+    post = forward_backward(hmm, np.array([2, 0, 8], dtype=np.int8), pi, marginals=True)
+    np.testing.assert_allclose(post.marginals[:, [0, 1, 4, 4]].diagonal(), 1.0)
+
+
+def test_bad_inputs() -> None:
+    hmm = CompassHMM(eastward_line())
+    pi = np.eye(6)[0]
+    with pytest.raises(ValueError, match="non-empty"):
+        viterbi(hmm, np.array([], dtype=np.int8), pi)
+    with pytest.raises(ValueError, match="not a symbol"):
+        viterbi(hmm, np.array([2, 9]), pi)
+    with pytest.raises(ValueError, match="shape"):
+        viterbi(hmm, np.array([2]), np.ones(5))
+    with pytest.raises(ValueError, match="no mass"):
+        viterbi(hmm, np.array([2]), np.zeros(6))
+    with pytest.raises(ValueError, match="start_record"):
+        viterbi(hmm, np.array([2]), pi, start_record=3)
+    with pytest.raises(ValueError, match="dense marginals"):
+        forward_backward(hmm, np.array([2, 2]), pi, marginals=True, max_dense=10)
+    with pytest.raises(ValueError, match="another"):
+        viterbi(hmm, np.array([2]), pi, emission=Emission(q=0.5))
+
+
+# ---------------------------------------------------------------------------------------------
+# credible regions
+# ---------------------------------------------------------------------------------------------
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=40), st.floats(0.05, 1.0))
+def test_credible_region_is_the_smallest_set(values: list[float], level: float) -> None:
+    g = np.array(values)
+    if g.sum() <= 0:
+        return
+    g = g / g.sum()
+    reg = credible_region(g, level)
+    mass = g[reg].sum()
+    assert mass >= level * (1 - 1e-9)
+    top = np.sort(g)[::-1]
+    # no smaller set reaches the level: the k-1 largest values do not
+    assert top[: reg.size - 1].sum() < level * (1 - 1e-12) + 1e-15 or reg.size == 1
+    assert np.all(g[reg] > 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# the real sample
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def wcofs() -> tuple[Chain, Groups, CompassHMM]:
+    layer = read_layer("driftloc/data/WCOFS_subset.nc")
+    chain = build_chain(layer, dt=43200, r=0.8)
+    return chain, analyze(chain.P[0]), CompassHMM(chain)
+
+
+def simulate(chain: Chain, start: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A path drawn from the chain and its perfect compass readings."""
+    rng = np.random.default_rng(seed)
+    P = chain.P[0]
+    x = [start]
+    for _ in range(steps):
+        row = P[x[-1]]
+        x.append(int(rng.choice(row.indices, p=row.data)))
+    path = np.array(x)
+    from driftloc.compass import move_direction
+
+    return path, move_direction(chain.grid, path[:-1], path[1:])
+
+
+def make_log(chain: Chain, path: np.ndarray, obs: np.ndarray, end: bool = True,
+             interval: float | None = None) -> CompassLog:
+    g = chain.grid
+    d: dict[str, Any] = {
+        "log_id": "test-log", "depth_m": 0, "start_time": "2024-10-17T01:00:00Z",
+        "interval_s": chain.dt if interval is None else interval,
+        "start": {"lat": float(g.lat[path[0]]), "lon": float(g.lon[path[0]])},
+        "compass": [SYMBOLS[o] for o in obs],
+    }
+    if end:
+        d["end"] = {"lat": float(g.lat[path[-1]]), "lon": float(g.lon[path[-1]])}
+    return CompassLog.model_validate(d)
+
+
+def test_start_distributions(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    chain, _, _ = wcofs
+    g = chain.grid
+    c = 900
+    lon, lat = float(g.lon[c]), float(g.lat[c])
+    det = start_distribution(g, lon, lat)
+    assert det[c] == 1.0 and det.sum() == 1.0
+    ring = start_distribution(g, lon, lat, "neighbourhood")
+    np.testing.assert_array_equal(np.flatnonzero(ring), g.ring(c, 1))
+    np.testing.assert_allclose(ring[ring > 0], 1.0 / np.count_nonzero(ring))
+    ring2 = start_distribution(g, lon, lat, "neighbourhood", ring=2)
+    assert np.count_nonzero(ring2) > np.count_nonzero(ring)
+    rad = start_distribution(g, lon, lat, "neighbourhood", radius_km=10.0)
+    d = np.hypot(g.x - g.x[c], g.y - g.y[c])
+    np.testing.assert_array_equal(np.flatnonzero(rad), np.flatnonzero(d <= 10_000.0))
+    uni = start_distribution(g, lon, lat, "uniform")
+    np.testing.assert_allclose(uni, 1.0 / g.n)
+    with pytest.raises(ValueError, match="unknown start mode"):
+        start_distribution(g, lon, lat, "psychic")
+
+
+@pytest.mark.parametrize(("lat", "lon"), [(45.0, -123.3), (30.0, -140.0)])
+def test_start_on_land_or_off_grid_is_rejected(wcofs: tuple[Chain, Groups, CompassHMM],
+                                               lat: float, lon: float) -> None:
+    chain, _, hmm = wcofs
+    with pytest.raises(LogError, match="on land or outside the model grid"):
+        start_distribution(chain.grid, lon, lat)
+    log = CompassLog.model_validate({
+        "log_id": "x", "depth_m": 0, "start_time": "2024-10-17T01:00:00Z",
+        "interval_s": chain.dt, "start": {"lat": lat, "lon": lon}, "compass": "N N"})
+    with pytest.raises(LogError, match="start fix"):
+        localize(hmm, log)
+
+
+def test_end_weights(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    chain, _, _ = wcofs
+    g = chain.grid
+    c = 900
+    soft = end_log_weights(g, float(g.lon[c]), float(g.lat[c]), "soft", sigma_km=5.0)
+    assert soft[c] == pytest.approx(0.0, abs=1e-6) and np.all(soft <= 0)
+    d = np.hypot(g.x - g.x[c], g.y - g.y[c])
+    np.testing.assert_allclose(soft, -0.5 * (d / 5000.0) ** 2, atol=1e-6)
+    hard = end_log_weights(g, float(g.lon[c]), float(g.lat[c]), "hard", radius_km=8.0)
+    np.testing.assert_array_equal(np.isfinite(hard), d <= 8000.0)
+    with pytest.raises(LogError, match="end fix"):
+        end_log_weights(g, -140.0, 30.0)
+
+
+def test_localize_track(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    chain, groups, hmm = wcofs
+    path, obs = simulate(chain, 900, 30, seed=1)
+    log = make_log(chain, path, obs)
+    tr = localize(hmm, log, groups=groups)
+    T = obs.size
+    assert tr.n_points == T + 1
+    assert tr.times.dtype == np.dtype("datetime64[s]")
+    assert tr.times[0] == np.datetime64("2024-10-17T01:00:00")
+    assert tr.times[-1] - tr.times[0] == np.timedelta64(int(T * chain.dt), "s")
+    assert tr.cells[0] == 900  # deterministic start
+    np.testing.assert_array_equal(tr.lon, chain.grid.lon[tr.cells])
+    np.testing.assert_array_equal(tr.lat, chain.grid.lat[tr.cells])
+    assert np.all((tr.posterior > 0) & (tr.posterior <= 1 + 1e-9))
+    assert tr.posterior[0] == pytest.approx(1.0)
+    area = chain.grid.area_m2 / 1e6
+    assert tr.credible_area_km2[0] == pytest.approx(area[900])
+    assert np.all(tr.credible_area_km2 >= area.min() - 1e-9)
+    assert np.all(tr.credible_cells >= 1)
+    # the track's log-probability is the joint probability of its cells (with the soft end term)
+    end = end_log_weights(chain.grid, log.end.lon, log.end.lat, "soft")  # type: ignore[union-attr]
+    assert tr.log_probability == pytest.approx(
+        path_log_probability(hmm, obs, np.eye(chain.n)[900], tr.cells, end_log=end), abs=1e-9)
+    assert tr.log_likelihood >= tr.log_probability
+    # regions and attractor probabilities
+    assert tr.regions is not None and len(tr.regions) == T + 1
+    assert tr.regions[5] == groups.label_of(int(tr.cells[5]))
+    assert tr.final_region == groups.label_of(int(tr.cells[-1]))
+    assert tr.absorption is not None and tr.absorption.shape == (groups.n_attractors,)
+    assert tr.absorption.sum() == pytest.approx(1.0)
+    assert tr.attractor_labels == ("B_1", "B_2")
+
+
+def test_geojson(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    chain, groups, hmm = wcofs
+    path, obs = simulate(chain, 700, 12, seed=2)
+    tr = localize(hmm, make_log(chain, path, obs), groups=groups)
+    f = tr.to_geojson()
+    text = json.dumps(f, allow_nan=False)  # strict JSON
+    assert json.loads(text) == f
+    assert f["type"] == "Feature" and f["geometry"]["type"] == "LineString"
+    coords = f["geometry"]["coordinates"]
+    assert len(coords) == tr.n_points
+    assert coords[3] == [float(tr.lon[3]), float(tr.lat[3])]
+    p = f["properties"]
+    assert p["log_id"] == "test-log"
+    assert p["datetimes"][0] == "2024-10-17T01:00:00Z"
+    assert p["datetimes"][1] == "2024-10-17T13:00:00Z"
+    for key in ("cells", "posterior", "credible_area_km2", "regions", "datetimes"):
+        assert len(p[key]) == tr.n_points, key
+    assert p["final_region"] == tr.final_region
+    assert p["absorption"] == pytest.approx(list(tr.absorption))  # type: ignore[arg-type]
+    assert p["log_probability"] == tr.log_probability
+    # without groups the region fields are null
+    plain = localize(hmm, make_log(chain, path, obs)).to_geojson()["properties"]
+    assert plain["regions"] is None and plain["absorption"] is None
+
+
+def test_hard_end_is_honoured(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    chain, _, hmm = wcofs
+    g = chain.grid
+    path, obs = simulate(chain, 1000, 25, seed=4)
+    log = make_log(chain, path, obs)
+    assert log.end is not None
+    ex, ey = g.projection.forward(log.end.lon, log.end.lat)
+    for radius in (2.0, 6.0, 15.0):
+        tr = localize(hmm, log, end="hard", end_radius_km=radius)
+        last = int(tr.cells[-1])
+        assert np.hypot(g.x[last] - ex, g.y[last] - ey) <= radius * 1000.0 + 1e-6
+    # a sharp soft fix also ends next to the true end, which is reachable
+    tr = localize(hmm, log, end="soft", end_sigma_km=0.3)
+    assert tr.cells[-1] == path[-1]
+    free = localize(hmm, log, end="ignore")
+    assert free.log_probability >= tr.log_probability
+
+
+def test_marginals_sum_to_one_on_the_sample(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    chain, _, hmm = wcofs
+    path, obs = simulate(chain, 800, 40, seed=5)
+    pi = start_distribution(chain.grid, float(chain.grid.lon[800]), float(chain.grid.lat[800]),
+                            "neighbourhood", ring=2)
+    post = forward_backward(hmm, obs, pi, marginals=True, path=path)
+    assert post.marginals is not None
+    np.testing.assert_allclose(post.marginals.sum(axis=1), 1.0, atol=1e-5)
+    summary = forward_backward(hmm, obs, pi, path=path)
+    assert summary.marginals is None
+    np.testing.assert_allclose(summary.credible_area_km2, post.credible_area_km2, rtol=1e-9)
+    np.testing.assert_allclose(summary.path_prob, post.marginals[np.arange(41), path], atol=1e-6)
+    assert np.all(summary.path_prob > 0)  # the true path is always possible
+
+
+def test_flow_emission_on_the_sample_equals_hmmlearn(
+        wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    chain, _, _ = wcofs
+    hmm = CompassHMM(chain, Emission(kind="flow"))
+    path, obs = simulate(chain, 800, 15, seed=6)
+    pi = np.eye(chain.n)[800]
+    model = hmmlearn_model(hmm, pi)
+    their_lp, _ = model.decode(np.append(obs, 9).reshape(-1, 1), algorithm="viterbi")
+    ours = viterbi(hmm, obs, pi)
+    assert ours.log_probability + 16 * np.log(0.5) == pytest.approx(their_lp, abs=1e-8)
+
+
+def test_localize_options(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    chain, _, hmm = wcofs
+    path, obs = simulate(chain, 900, 10, seed=7)
+    log = make_log(chain, path, obs, end=False)
+    uni = localize(hmm, log, start="uniform")
+    # the start is unknown: even after 10 readings the first position is spread over many cells
+    assert uni.credible_area_km2[0] > 10 * chain.grid.area_m2.max() / 1e6
+    ring = localize(hmm, log, start="neighbourhood", radius_km=8.0)
+    assert ring.n_points == 11
+    vec = np.zeros(chain.n)
+    vec[[899, 900]] = [0.25, 0.75]
+    assert localize(hmm, log, start=vec).cells[0] in (899, 900)
+    with pytest.raises(LogError, match="43200 s step"):
+        localize(hmm, make_log(chain, path, obs, interval=3600.0))
+    with pytest.raises(ValueError, match="end mode"):
+        localize(hmm, make_log(chain, path, obs), end="maybe")
+    flow = localize(chain, log, emission=Emission(kind="flow"))
+    assert flow.n_points == 11
+
+
+def test_localize_time_varying_sample() -> None:
+    layer = read_layer("driftloc/data/WCOFS_subset.nc")
+    chain = build_chain(layer, dt=3600, r=0.8, time_varying=True)
+    assert chain.time_varying and len(chain.P) == 4
+    path, obs = simulate(chain, 900, 6, seed=8)
+    log = make_log(chain, path, obs)
+    tr = localize(chain, log)
+    # the log starts at the first record; a log starting two hours later starts at record 2
+    later = log.model_copy(update={"start_time": log.start_time + timedelta(hours=2)})
+    tr2 = localize(chain, later)
+    hmm = CompassHMM(chain)
+    end = end_log_weights(chain.grid, log.end.lon, log.end.lat, "soft")  # type: ignore[union-attr]
+    pi = np.eye(chain.n)[900]
+    for track, rec in ((tr, 0), (tr2, 2)):
+        assert track.log_probability == pytest.approx(path_log_probability(
+            hmm, obs, pi, track.cells, end_log=end, start_record=rec), abs=1e-9)
