@@ -126,14 +126,20 @@ def main() -> None:
         out = subprocess.run([sys.executable, __file__, "--one", str(side)], check=True, capture_output=True, text=True)
         sizes.append(json.loads(out.stdout.strip().splitlines()[-1]))
     ratio = closure_ratio()
-    print(f"{'cells':>10} {'build s':>9} {'analysis s':>11} {'peak MiB':>9} {'nnz':>11} {'attractors':>11} {'groups':>7}")
+    print(
+        f"{'cells':>10} {'build s':>9} {'analysis s':>11} {'peak MiB':>9} {'nnz':>11} {'attractors':>11} {'groups':>7}"
+    )
     for s in sizes:
-        print(f"{s['cells']:>10} {s['build_s']:>9.2f} {s['analysis_s']:>11.2f} {s['peak_mib']:>9.0f} {s['nnz']:>11} {s['attractors']:>11} {s['transient_groups']:>7}")
+        print(
+            f"{s['cells']:>10} {s['build_s']:>9.2f} {s['analysis_s']:>11.2f} {s['peak_mib']:>9.0f} {s['nnz']:>11} {s['attractors']:>11} {s['transient_groups']:>7}"
+        )
     print(
         f"dense transitive closure at N = {ratio['closure_cells']}: {ratio['closure_s']:.2f} s; ours "
         f"{ratio['ours_s'] * 1e3:.2f} ms (classes + domiciles), {ratio['ours_with_absorption_s'] * 1e3:.2f} ms with absorption"
     )
-    print(f"ratio vs closure: {ratio['ratio_vs_closure']:.0f}x ({ratio['ratio_vs_closure_with_absorption']:.0f}x including absorption)")
+    print(
+        f"ratio vs closure: {ratio['ratio_vs_closure']:.0f}x ({ratio['ratio_vs_closure_with_absorption']:.0f}x including absorption)"
+    )
     print(json.dumps({"sizes": sizes, **ratio, "rule": "sampling k=3 r=0.8", "dt_s": DT}))
 
 

@@ -56,11 +56,22 @@ def domicile_pattern(domiciles: NDArray[np.uint64], g: int) -> tuple[NDArray[np.
 
 @numba.njit(cache=True)
 def _solve_run(
-    pos: int, order: NDArray[np.int64], scc_ptr: NDArray[np.int64], scc_cells: NDArray[np.int64],
-    labels: NDArray[np.int64], p_ptr: NDArray[np.int32], p_idx: NDArray[np.int32], p_val: NDArray[np.float64],
-    x_ptr: NDArray[np.int64], x_col: NDArray[np.int64], x_val: NDArray[np.float64],
-    tta: NDArray[np.float64], attractor: NDArray[np.int32], scratch: NDArray[np.float64],
-    local: NDArray[np.int64], dense_limit: int,
+    pos: int,
+    order: NDArray[np.int64],
+    scc_ptr: NDArray[np.int64],
+    scc_cells: NDArray[np.int64],
+    labels: NDArray[np.int64],
+    p_ptr: NDArray[np.int32],
+    p_idx: NDArray[np.int32],
+    p_val: NDArray[np.float64],
+    x_ptr: NDArray[np.int64],
+    x_col: NDArray[np.int64],
+    x_val: NDArray[np.float64],
+    tta: NDArray[np.float64],
+    attractor: NDArray[np.int32],
+    scratch: NDArray[np.float64],
+    local: NDArray[np.int64],
+    dense_limit: int,
 ) -> int:
     """Solve SCCs at positions ``pos, pos-1, ...`` of ``order`` down to 0; return the position of
     the first SCC too large for a dense solve (or -1 when done)."""
@@ -123,7 +134,10 @@ def _solve_run(
 
 
 def _solve_large(
-    cells: NDArray[np.int64], P: sp.csr_matrix, X: sp.csr_matrix, tta: NDArray[np.float64],
+    cells: NDArray[np.int64],
+    P: sp.csr_matrix,
+    X: sp.csr_matrix,
+    tta: NDArray[np.float64],
 ) -> None:
     """One sparse LU for a big SCC; writes its rows of ``X`` (pattern fixed) and ``tta``."""
     m = cells.size
@@ -188,8 +202,22 @@ def absorption_probabilities(
     pos = n_scc - 1
     while pos >= 0:
         pos = _solve_run(
-            pos, order, scc_ptr, by_scc, labels, p_ptr, p_idx, P.data, X.indptr.astype(np.int64),
-            X.indices.astype(np.int64), X.data, tta, attractor, scratch, local, dense_limit,
+            pos,
+            order,
+            scc_ptr,
+            by_scc,
+            labels,
+            p_ptr,
+            p_idx,
+            P.data,
+            X.indptr.astype(np.int64),
+            X.indices.astype(np.int64),
+            X.data,
+            tta,
+            attractor,
+            scratch,
+            local,
+            dense_limit,
         )
         if pos >= 0:
             s = order[pos]

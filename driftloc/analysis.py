@@ -141,8 +141,11 @@ def _topological_order(n: int, indptr: NDArray[np.int64], indices: NDArray[np.in
 
 @numba.njit(cache=True)
 def _propagate_bits(
-    order: NDArray[np.int64], indptr: NDArray[np.int64], indices: NDArray[np.int64],
-    own_bit: NDArray[np.int64], words: int,
+    order: NDArray[np.int64],
+    indptr: NDArray[np.int64],
+    indices: NDArray[np.int64],
+    own_bit: NDArray[np.int64],
+    words: int,
 ) -> NDArray[np.uint64]:
     """Domicile bitsets per DAG node, OR-ed from successors in reverse topological order."""
     n = order.size
@@ -283,8 +286,11 @@ def groups_dataset(grid: CellGrid, groups: Groups, max_dense: int = 50_000_000) 
     """
     dims = ("eta", "xi")
     data = {
-        "kind": (dims, grid.to_grid(groups.kind, fill=KIND_EXCLUDED).astype(np.int8),
-                 {"flag_values": [0, 1, 2, 3], "flag_meanings": "excluded attractor domain boundary"}),
+        "kind": (
+            dims,
+            grid.to_grid(groups.kind, fill=KIND_EXCLUDED).astype(np.int8),
+            {"flag_values": [0, 1, 2, 3], "flag_meanings": "excluded attractor domain boundary"},
+        ),
         "attractor": (dims, grid.to_grid(groups.attractor, fill=-1).astype(np.int32)),
         "group": (dims, grid.to_grid(groups.group, fill=-1).astype(np.int32)),
         "domiciles": (("word", *dims), _scatter_words(grid, groups.domiciles)),
@@ -292,9 +298,23 @@ def groups_dataset(grid: CellGrid, groups: Groups, max_dense: int = 50_000_000) 
     if groups.absorption is not None:
         if groups.n_attractors * grid.n <= max_dense:
             dense = groups.absorption.toarray()
-            data["absorption"] = (("attractor_index", *dims), np.stack([grid.to_grid(dense[:, a]) for a in range(groups.n_attractors)]) if groups.n_attractors else np.zeros((0, *grid.shape)))
+            data["absorption"] = (
+                ("attractor_index", *dims),
+                np.stack([grid.to_grid(dense[:, a]) for a in range(groups.n_attractors)])
+                if groups.n_attractors
+                else np.zeros((0, *grid.shape)),
+            )
         best = groups.absorption.argmax(axis=1).A.ravel() if groups.n_attractors else np.zeros(grid.n, dtype=np.int64)
         data["likely_attractor"] = (dims, grid.to_grid(best, fill=-1).astype(np.int32))
-        data["likely_attractor_probability"] = (dims, grid.to_grid(groups.absorption.max(axis=1).toarray().ravel() if groups.n_attractors else np.zeros(grid.n)))
+        data["likely_attractor_probability"] = (
+            dims,
+            grid.to_grid(groups.absorption.max(axis=1).toarray().ravel() if groups.n_attractors else np.zeros(grid.n)),
+        )
         data["time_to_absorption"] = (dims, grid.to_grid(groups.time_to_absorption), {"units": "steps"})
-    return xr.Dataset(data, attrs={"n_attractors": groups.n_attractors, "transient_groups": ";".join(g.label for g in groups.transient_groups)})
+    return xr.Dataset(
+        data,
+        attrs={
+            "n_attractors": groups.n_attractors,
+            "transient_groups": ";".join(g.label for g in groups.transient_groups),
+        },
+    )

@@ -67,7 +67,13 @@ def build_model(
         layer = layer.select_record(0)
     stage(f"grid {layer.shape[0]}x{layer.shape[1]}, {layer.n_records} record(s) from {layer.times[0]}")
     chain = build_chain(
-        layer, dt=dt, r=r, rule=rule, boundary=boundary, samples=samples, littoral=littoral,
+        layer,
+        dt=dt,
+        r=r,
+        rule=rule,
+        boundary=boundary,
+        samples=samples,
+        littoral=littoral,
         time_varying=time_varying,
         progress=(lambda done, total: stage(f"transition matrix {done}/{total}")),
     )
@@ -75,8 +81,13 @@ def build_model(
     groups = analyze(chain.P[0])
     stage(f"{groups.n_attractors} attractors, {len(groups.transient_groups)} transient groups; saving")
     model = make_model(
-        chain, name=name or default_name(roms, depth), source=str(Path(roms).name),
-        source_sha256=sha256_file(roms), littoral=littoral, validity_s=validity_s, groups=groups,
+        chain,
+        name=name or default_name(roms, depth),
+        source=str(Path(roms).name),
+        source_sha256=sha256_file(roms),
+        littoral=littoral,
+        validity_s=validity_s,
+        groups=groups,
     )
     saved = save_model(model, out)
     stage(f"model written to {saved.path} (checksum {saved.checksum[:12] if saved.checksum else '?'})")

@@ -39,7 +39,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from driftloc.cells import SELF_SLOT, CellGrid
+from driftloc.cells import CellGrid
 from driftloc.layer import Layer
 
 Rule = Literal["neighbors", "image", "sampling"]
@@ -98,7 +98,9 @@ def grid_from_layer(layer: Layer, littoral: int = 1) -> CellGrid:
     excluded = layer.excluded(littoral)
     flat = np.flatnonzero(~excluded.ravel()).astype(np.int64)
     if flat.size == 0:
-        raise ValueError(f"{layer.source}: no water cells left after excluding land and a littoral band of {littoral} cells")
+        raise ValueError(
+            f"{layer.source}: no water cells left after excluding land and a littoral band of {littoral} cells"
+        )
     return CellGrid(
         shape=layer.shape,
         index=flat,
@@ -119,7 +121,9 @@ def _sample_offsets(k: int) -> NDArray[np.float64]:
     return np.column_stack([a.ravel(), b.ravel()])
 
 
-def _masked_bilinear(field: NDArray[np.float64], coords: NDArray[np.float64], own: NDArray[np.float64]) -> NDArray[np.float64]:
+def _masked_bilinear(
+    field: NDArray[np.float64], coords: NDArray[np.float64], own: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """Bilinear interpolation of a ``(ny, nx)`` field with NaNs at fractional ``coords`` (2, M);
     only finite corners count; ``own`` (M,) is used where no corner is finite."""
     finite = np.isfinite(field)
@@ -159,7 +163,9 @@ def perfect_images(
     return grid.nearest(sx + dt * su, sy + dt * sv).reshape(grid.n, m)
 
 
-def _uniform_rows(neigh: NDArray[np.int64], rows: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+def _uniform_rows(
+    neigh: NDArray[np.int64], rows: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
     """COO entries spreading each row in ``rows`` uniformly over its water neighbours + itself."""
     nb = neigh[rows]
     ok = nb >= 0

@@ -33,12 +33,27 @@ def cmd_build(args: argparse.Namespace) -> int:
     from driftloc.build import build_model
 
     model = build_model(
-        args.roms, depth=args.depth, time=args.time, dt=args.dt, r=args.r, rule=args.rule,
-        boundary=args.boundary, samples=args.samples, littoral=args.littoral,
-        time_varying=args.time_varying, validity_s=args.validity_hours * 3600.0,
-        out=args.out, name=args.name, log=_eprint,
+        args.roms,
+        depth=args.depth,
+        time=args.time,
+        dt=args.dt,
+        r=args.r,
+        rule=args.rule,
+        boundary=args.boundary,
+        samples=args.samples,
+        littoral=args.littoral,
+        time_varying=args.time_varying,
+        validity_s=args.validity_hours * 3600.0,
+        out=args.out,
+        name=args.name,
+        log=_eprint,
     )
-    print(json.dumps({"path": str(model.path), "checksum": model.checksum, **model.groups.summary()}, indent=None if args.json else 2))
+    print(
+        json.dumps(
+            {"path": str(model.path), "checksum": model.checksum, **model.groups.summary()},
+            indent=None if args.json else 2,
+        )
+    )
     return 0
 
 
@@ -50,16 +65,27 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if args.plot:
         from driftloc.plot import plot_regions
 
-        plot_regions(model.chain.grid, model.groups, args.plot, title=f"{model.meta.name}: flow regions at {model.meta.depth:g} m, dt {model.meta.dt / 3600:g} h")
+        plot_regions(
+            model.chain.grid,
+            model.groups,
+            args.plot,
+            title=f"{model.meta.name}: flow regions at {model.meta.depth:g} m, dt {model.meta.dt / 3600:g} h",
+        )
         summary["plot"] = str(args.plot)
     if args.json:
         print(json.dumps(summary))
         return 0
     meta = model.meta
     print(f"model {meta.name} ({model.path})")
-    print(f"  depth {meta.depth:g} m, dt {meta.dt:g} s, r {meta.r:g}, rule {meta.rule} (k={meta.samples}), boundary {meta.boundary}, littoral {meta.littoral}")
-    print(f"  {meta.n_cells} water cells on a {meta.grid_shape[0]}x{meta.grid_shape[1]} grid, valid {meta.valid_from} .. {meta.valid_to}")
-    print(f"  {len(summary['attractors'])} attractors, {len(summary['transient_groups'])} transient groups, {summary['transient_cells']} transient cells")
+    print(
+        f"  depth {meta.depth:g} m, dt {meta.dt:g} s, r {meta.r:g}, rule {meta.rule} (k={meta.samples}), boundary {meta.boundary}, littoral {meta.littoral}"
+    )
+    print(
+        f"  {meta.n_cells} water cells on a {meta.grid_shape[0]}x{meta.grid_shape[1]} grid, valid {meta.valid_from} .. {meta.valid_to}"
+    )
+    print(
+        f"  {len(summary['attractors'])} attractors, {len(summary['transient_groups'])} transient groups, {summary['transient_cells']} transient cells"
+    )
     for a in summary["attractors"]:
         print(f"    {a['label']:>10}  attractor  {a['cells']:>7} cells")
     for t in summary["transient_groups"]:
@@ -69,22 +95,80 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_localize(args: argparse.Namespace) -> int:
+    from driftloc.hmm import Emission, localize
+    from driftloc.log import load_log
+    from driftloc.model import load_model
+
+    model = load_model(args.model)
+    log = load_log(args.log)
+    if not model.meta.valid_at(log.start_time):
+        _eprint(
+            f"warning: log starts {log.start_time.isoformat()}, outside the model's valid window {model.meta.valid_from} .. {model.meta.valid_to}"
+        )
+    if abs(log.depth_m - model.meta.depth) > 1e-6:
+        _eprint(f"warning: log depth {log.depth_m:g} m differs from the model's {model.meta.depth:g} m")
+    emission = Emission(kind=args.emission, q=args.q)
+    track = localize(
+        model.chain,
+        log,
+        emission=emission,
+        start=args.start,
+        radius_km=args.radius_km,
+        end=args.end,
+        groups=model.groups,
+    )
+    feature = track.to_geojson()
+    text = json.dumps(feature, indent=2)
+    if args.out:
+        with open(args.out, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+        _eprint(f"track of {track.n_points} points written to {args.out}")
+    else:
+        print(text)
+    last = -1
+    _eprint(
+        f"log {log.log_id}: {log.n_steps} readings -> end at {track.lat[last]:.4f} N {track.lon[last]:.4f} E "
+        f"(cell {int(track.cells[last])}, region {track.final_region}, posterior {track.posterior[last]:.2f}, "
+        f"90% region {track.credible_area_km2[last]:.0f} km2)"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="driftloc", description="Localize underwater drifters from compass logs and ROMS currents.")
+    p = argparse.ArgumentParser(
+        prog="driftloc", description="Localize underwater drifters from compass logs and ROMS currents."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     b = sub.add_parser("build", help="build a model (cell-mapping chain + analysis) from a ROMS file")
     b.add_argument("--roms", required=True, help="ROMS NetCDF file (history, average or forecast)")
-    b.add_argument("--depth", type=float, default=0.0, help="layer depth in metres, positive down (default 0 = surface)")
+    b.add_argument(
+        "--depth", type=float, default=0.0, help="layer depth in metres, positive down (default 0 = surface)"
+    )
     b.add_argument("--time", default=None, help="ISO time of the record to use (nearest); default: first record")
-    b.add_argument("--dt", type=float, default=43200.0, help="time step in seconds = compass log interval (default 43200)")
+    b.add_argument(
+        "--dt", type=float, default=43200.0, help="time step in seconds = compass log interval (default 43200)"
+    )
     b.add_argument("--r", type=float, default=0.8, help="probability of the perfect motion (default 0.8)")
-    b.add_argument("--rule", default="sampling", choices=["sampling", "image", "neighbors"], help="uncertainty-set rule (default sampling)")
+    b.add_argument(
+        "--rule",
+        default="sampling",
+        choices=["sampling", "image", "neighbors"],
+        help="uncertainty-set rule (default sampling)",
+    )
     b.add_argument("--boundary", default="flow", choices=["flow", "uniform"], help="boundary-cell rule (default flow)")
-    b.add_argument("--samples", type=int, default=3, help="k of k x k sample points per cell (sampling rule; default 3)")
+    b.add_argument(
+        "--samples", type=int, default=3, help="k of k x k sample points per cell (sampling rule; default 3)"
+    )
     b.add_argument("--littoral", type=int, default=1, help="cells of littoral band excluded next to land (default 1)")
     b.add_argument("--time-varying", action="store_true", help="one transition matrix per record (inhomogeneous chain)")
-    b.add_argument("--validity-hours", type=float, default=24.0, help="hours after the last record the model stays valid (default 24)")
+    b.add_argument(
+        "--validity-hours",
+        type=float,
+        default=24.0,
+        help="hours after the last record the model stays valid (default 24)",
+    )
     b.add_argument("--name", default=None, help="model name (default: from the file name and depth)")
     b.add_argument("--out", required=True, help="output model directory")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON line")
@@ -96,15 +180,33 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--plot", default=None, help="write a PNG map of the flow regions")
     a.set_defaults(func=cmd_analyze)
 
-    for module in ("driftloc.localize_cli", "driftloc.evaluate", "driftloc.demo"):
-        try:
-            mod = __import__(module, fromlist=["add_cli"])
-        except ImportError as exc:  # a module not importable is a broken install: say so
-            if exc.name != module:
-                raise
-            continue
-        mod.add_cli(sub)
+    lo = sub.add_parser("localize", help="most likely track of a drifter from its compass log")
+    lo.add_argument("--model", required=True, help="model directory")
+    lo.add_argument("--log", required=True, help="compass log (JSON)")
+    lo.add_argument("--out", default=None, help="write the track as a GeoJSON Feature here (default: stdout)")
+    lo.add_argument(
+        "--start",
+        default="deterministic",
+        choices=["deterministic", "neighbourhood", "uniform"],
+        help="initial distribution (default deterministic: the cell of the start fix)",
+    )
+    lo.add_argument("--radius-km", type=float, default=None, help="neighbourhood radius in km (start neighbourhood)")
+    lo.add_argument(
+        "--end", default="soft", choices=["soft", "hard", "ignore"], help="use of the end fix (default soft)"
+    )
+    lo.add_argument("--emission", default="move", choices=["move", "flow"], help="emission model (default move)")
+    lo.add_argument(
+        "--q", type=float, default=0.8, help="compass accuracy: probability of the correct sector (default 0.8)"
+    )
+    lo.set_defaults(func=cmd_localize)
+
+    for module in _PLUGINS:
+        __import__(module, fromlist=["add_cli"]).add_cli(sub)
     return p
+
+
+#: modules that register their own subcommands (``add_cli(subparsers)``)
+_PLUGINS = ("driftloc.plot",)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -125,4 +227,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
-

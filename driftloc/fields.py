@@ -50,9 +50,19 @@ def regular_layer(
     u = np.where(land[None], np.nan, u)
     v = np.where(land[None], np.nan, v)
     return Layer(
-        lon=lon, lat=lat, x=x, y=y, dx=np.full((ny, nx), cell_m), dy=np.full((ny, nx), cell_m),
-        u=u, v=v, land=land, times=np.asarray(times, dtype="datetime64[s]"), depth=depth,
-        projection=proj, source=name,
+        lon=lon,
+        lat=lat,
+        x=x,
+        y=y,
+        dx=np.full((ny, nx), cell_m),
+        dy=np.full((ny, nx), cell_m),
+        u=u,
+        v=v,
+        land=land,
+        times=np.asarray(times, dtype="datetime64[s]"),
+        depth=depth,
+        projection=proj,
+        source=name,
     )
 
 
@@ -119,8 +129,14 @@ def multi_sinks(ny: int, nx: int, spacing: int = 50, speed: float = 0.1, cell_m:
 
 
 def double_gyre(
-    ny: int = 25, nx: int = 50, amplitude: float = 0.1, eps: float = 0.0, period_s: float = 10 * 86400.0,
-    n_records: int = 1, record_s: float = 3600.0, cell_m: float = 1000.0,
+    ny: int = 25,
+    nx: int = 50,
+    amplitude: float = 0.1,
+    eps: float = 0.0,
+    period_s: float = 10 * 86400.0,
+    n_records: int = 1,
+    record_s: float = 3600.0,
+    cell_m: float = 1000.0,
 ) -> Layer:
     """Double gyre on a ``[0, 2] x [0, 1]`` box scaled to the grid; ``amplitude`` in m/s.
 

@@ -67,9 +67,7 @@ class Layer:
             raise ValueError(f"littoral band must be >= 0 cells, got {littoral}")
         bad = self.land | ~np.all(np.isfinite(self.u) & np.isfinite(self.v), axis=0)
         if littoral > 0 and self.land.any():
-            band = ndimage.binary_dilation(
-                self.land, structure=np.ones((3, 3), dtype=bool), iterations=littoral
-            )
+            band = ndimage.binary_dilation(self.land, structure=np.ones((3, 3), dtype=bool), iterations=littoral)
             bad = bad | band
         return bad
 
@@ -95,10 +93,20 @@ class Layer:
     def select_record(self, k: int) -> Layer:
         """A one-record layer holding record ``k`` (frozen field at that time)."""
         return Layer(
-            lon=self.lon, lat=self.lat, x=self.x, y=self.y, dx=self.dx, dy=self.dy,
-            u=self.u[k : k + 1], v=self.v[k : k + 1], land=self.land,
-            times=self.times[k : k + 1], depth=self.depth, projection=self.projection,
-            source=self.source, attrs=self.attrs,
+            lon=self.lon,
+            lat=self.lat,
+            x=self.x,
+            y=self.y,
+            dx=self.dx,
+            dy=self.dy,
+            u=self.u[k : k + 1],
+            v=self.v[k : k + 1],
+            land=self.land,
+            times=self.times[k : k + 1],
+            depth=self.depth,
+            projection=self.projection,
+            source=self.source,
+            attrs=self.attrs,
         )
 
 

@@ -23,7 +23,7 @@ import shutil
 import tempfile
 import uuid
 from dataclasses import asdict, dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -86,7 +86,7 @@ class ModelMeta:
 
     def valid_at(self, t: datetime) -> bool:
         """Whether time ``t`` (aware or UTC-naive) lies in the model's valid window."""
-        ts = t.astimezone(timezone.utc).replace(tzinfo=None) if t.tzinfo else t
+        ts = t.astimezone(UTC).replace(tzinfo=None) if t.tzinfo else t
         if self.valid_from and ts < datetime.fromisoformat(self.valid_from.rstrip("Z")):
             return False
         if self.valid_to and ts > datetime.fromisoformat(self.valid_to.rstrip("Z")):
@@ -130,21 +130,34 @@ def make_model(
     half_lon = float(np.nanmedian(g.dx)) / (111_320.0 * max(np.cos(np.deg2rad(np.mean(g.lat))), 1e-6)) / 2
     half_lat = float(np.nanmedian(g.dy)) / 111_320.0 / 2
     bbox = (
-        float(g.lon.min() - half_lon), float(g.lat.min() - half_lat),
-        float(g.lon.max() + half_lon), float(g.lat.max() + half_lat),
+        float(g.lon.min() - half_lon),
+        float(g.lat.min() - half_lat),
+        float(g.lon.max() + half_lon),
+        float(g.lat.max() + half_lat),
     )
     times = chain.times
     finite = times[~np.isnat(times)]
     valid_from = _iso(finite.min()) if finite.size else None
     valid_to = _iso(finite.max() + np.timedelta64(int(validity_s), "s")) if finite.size else None
     meta = ModelMeta(
-        name=name, depth=chain.depth, dt=chain.dt, r=chain.r, rule=chain.rule,
-        boundary=chain.boundary, samples=chain.samples, littoral=littoral, bbox=bbox,
-        valid_from=valid_from, valid_to=valid_to,
-        record_times=tuple(_iso(t) for t in times), source=source, source_sha256=source_sha256,
-        n_cells=chain.n, grid_shape=(int(g.shape[0]), int(g.shape[1])),
+        name=name,
+        depth=chain.depth,
+        dt=chain.dt,
+        r=chain.r,
+        rule=chain.rule,
+        boundary=chain.boundary,
+        samples=chain.samples,
+        littoral=littoral,
+        bbox=bbox,
+        valid_from=valid_from,
+        valid_to=valid_to,
+        record_times=tuple(_iso(t) for t in times),
+        source=source,
+        source_sha256=source_sha256,
+        n_cells=chain.n,
+        grid_shape=(int(g.shape[0]), int(g.shape[1])),
         time_varying=chain.time_varying,
-        created=datetime.now(timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
+        created=datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
     )
     return Model(chain=chain, groups=groups, meta=meta)
 
@@ -177,8 +190,10 @@ def _cells_dataset(model: Model) -> xr.Dataset:
             "attractor_sizes": ("attractor_index", gr.attractor_sizes),
         },
         attrs={
-            "ny": g.shape[0], "nx": g.shape[1],
-            "proj_lon0": g.projection.lon0, "proj_lat0": g.projection.lat0,
+            "ny": g.shape[0],
+            "nx": g.shape[1],
+            "proj_lon0": g.projection.lon0,
+            "proj_lat0": g.projection.lat0,
             "n_scc": gr.n_scc,
         },
     )
@@ -241,7 +256,9 @@ def read_meta(path: str | os.PathLike[str]) -> tuple[ModelMeta, dict[str, Any], 
         raise ModelError(f"{mf}: unreadable model metadata ({exc})") from exc
     version = doc.get("format_version") if isinstance(doc, dict) else None
     if version != FORMAT_VERSION:
-        raise ModelError(f"{p}: model format version {version!r} is not supported (this driftloc reads version {FORMAT_VERSION})")
+        raise ModelError(
+            f"{p}: model format version {version!r} is not supported (this driftloc reads version {FORMAT_VERSION})"
+        )
     try:
         m = dict(doc["meta"])
         m["bbox"] = tuple(m["bbox"])
@@ -263,7 +280,9 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
     p = Path(path)
     meta, doc, checksum = read_meta(p)
     if expected_checksum is not None and checksum != expected_checksum:
-        raise ModelError(f"{p}: checksum {checksum[:12]}... differs from the registered {expected_checksum[:12]}...: the artifact was changed")
+        raise ModelError(
+            f"{p}: checksum {checksum[:12]}... differs from the registered {expected_checksum[:12]}...: the artifact was changed"
+        )
     files = doc.get("files", {})
     for name, digest in files.items():
         f = p / name
@@ -282,13 +301,26 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
     grid = CellGrid(
         shape=(int(ds.attrs["ny"]), int(ds.attrs["nx"])),
         index=ds["index"].values.astype(np.int64),
-        lon=ds["lon"].values, lat=ds["lat"].values, x=ds["x"].values, y=ds["y"].values,
-        dx=ds["dx"].values, dy=ds["dy"].values, projection=proj,
+        lon=ds["lon"].values,
+        lat=ds["lat"].values,
+        x=ds["x"].values,
+        y=ds["y"].values,
+        dx=ds["dx"].values,
+        dy=ds["dy"].values,
+        projection=proj,
     )
     chain = Chain(
-        grid=grid, P=mats, u=ds["u"].values, v=ds["v"].values,
-        times=ds["record_time"].values.astype("datetime64[s]"), dt=meta.dt, r=meta.r,
-        rule=meta.rule, boundary=meta.boundary, samples=meta.samples, depth=meta.depth,
+        grid=grid,
+        P=mats,
+        u=ds["u"].values,
+        v=ds["v"].values,
+        times=ds["record_time"].values.astype("datetime64[s]"),
+        dt=meta.dt,
+        r=meta.r,
+        rule=meta.rule,
+        boundary=meta.boundary,
+        samples=meta.samples,
+        depth=meta.depth,
     )
     groups = Groups(
         attractor=ds["attractor"].values.astype(np.int32),

@@ -7,6 +7,8 @@ boundary regions grey (darker the more domiciles).
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 from collections.abc import Sequence
 
@@ -88,12 +90,19 @@ def plot_regions(
     rgba, handles = region_colours(grid, groups)
     lon, lat = _grid_lonlat(grid)
     with_absorption = groups.absorption is not None and groups.n_attractors > 1
-    fig, axes = plt.subplots(1, 2 if with_absorption else 1, figsize=(13 if with_absorption else 7, 8), dpi=110, squeeze=False)
+    fig, axes = plt.subplots(
+        1, 2 if with_absorption else 1, figsize=(13 if with_absorption else 7, 8), dpi=110, squeeze=False
+    )
     ax = axes[0, 0]
     colours, index = np.unique(rgba.reshape(-1, 4), axis=0, return_inverse=True)
     ax.pcolormesh(
-        lon, lat, index.reshape(grid.shape), cmap=ListedColormap(colours), vmin=-0.5,
-        vmax=len(colours) - 0.5, shading="nearest",
+        lon,
+        lat,
+        index.reshape(grid.shape),
+        cmap=ListedColormap(colours),
+        vmin=-0.5,
+        vmax=len(colours) - 0.5,
+        shading="nearest",
     )
     styles = ["-", "--", ":", "-."]
     for k, (label, tlon, tlat) in enumerate(tracks):
@@ -102,7 +111,9 @@ def plot_regions(
     ax.set_xlabel("longitude (degrees east)")
     ax.set_ylabel("latitude (degrees north)")
     ax.set_aspect(1.0 / np.cos(np.deg2rad(np.mean(grid.lat))))
-    ax.set_title(title or f"Flow regions: {groups.n_attractors} attractors, {len(groups.transient_groups)} transient groups")
+    ax.set_title(
+        title or f"Flow regions: {groups.n_attractors} attractors, {len(groups.transient_groups)} transient groups"
+    )
     if tracks:
         handles = handles + ax.get_legend_handles_labels()[0]
     ax.legend(handles=handles, loc="lower left", fontsize=7, framealpha=0.9)
@@ -114,7 +125,9 @@ def plot_regions(
     return str(path)
 
 
-def _plot_absorption(ax: plt.Axes, grid: CellGrid, groups: Groups, lon: NDArray[np.float64], lat: NDArray[np.float64]) -> None:
+def _plot_absorption(
+    ax: plt.Axes, grid: CellGrid, groups: Groups, lon: NDArray[np.float64], lat: NDArray[np.float64]
+) -> None:
     """Probability of ending in attractor B_1 (the largest) per cell; land masked."""
     assert groups.absorption is not None
     p1 = grid.to_grid(groups.absorption[:, 0].toarray().ravel())
@@ -124,3 +137,39 @@ def _plot_absorption(ax: plt.Axes, grid: CellGrid, groups: Groups, lon: NDArray[
     ax.set_xlabel("longitude (degrees east)")
     ax.set_title("Absorption probability into B_1")
     plt.colorbar(mesh, ax=ax, shrink=0.7, label="P(end in B_1)")
+
+
+def read_line(path: str | os.PathLike[str]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(lon, lat) of a GeoJSON LineString Feature (or bare geometry) file."""
+    with open(path, encoding="utf-8") as f:
+        doc = json.load(f)
+    geom = doc.get("geometry", doc) if isinstance(doc, dict) else None
+    if not isinstance(geom, dict) or geom.get("type") != "LineString":
+        raise ValueError(f"{path}: not a GeoJSON LineString Feature")
+    coords = np.asarray(geom["coordinates"], dtype=np.float64)
+    return coords[:, 0], coords[:, 1]
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from driftloc.model import load_model
+
+    model = load_model(args.model)
+    tracks = []
+    for label, path in (("estimated track", args.track), ("true track", args.truth)):
+        if path:
+            lon, lat = read_line(path)
+            tracks.append((label, lon, lat))
+    out = plot_regions(model.chain.grid, model.groups, args.out, title=args.title or "", tracks=tracks)
+    print(out)
+    return 0
+
+
+def add_cli(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``driftloc plot``."""
+    p = sub.add_parser("plot", help="PNG map of a model's flow regions, optionally with tracks")
+    p.add_argument("--model", required=True, help="model directory")
+    p.add_argument("--out", default="regions.png", help="PNG file to write (default regions.png)")
+    p.add_argument("--track", default=None, help="estimated track (GeoJSON from driftloc localize)")
+    p.add_argument("--truth", default=None, help="true track of a simulated drifter (GeoJSON LineString)")
+    p.add_argument("--title", default=None, help="figure title")
+    p.set_defaults(func=cmd_plot)

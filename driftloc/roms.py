@@ -33,7 +33,7 @@ import os
 import re
 import warnings
 from collections.abc import Sequence
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
 
@@ -55,13 +55,31 @@ VELOCITY_PAIRS: tuple[tuple[str, str, bool], ...] = (
 TIME_NAMES = ("ocean_time", "time")
 Z_NAMES = ("depth", "z", "z_rho", "level")
 _STANDARD_CALENDARS = {
-    "standard", "gregorian", "proleptic_gregorian", "gregorian_proleptic", "julian", "",
+    "standard",
+    "gregorian",
+    "proleptic_gregorian",
+    "gregorian_proleptic",
+    "julian",
+    "",
 }
 _UNIT_SECONDS = {
-    "second": 1.0, "seconds": 1.0, "sec": 1.0, "secs": 1.0, "s": 1.0,
-    "minute": 60.0, "minutes": 60.0, "min": 60.0, "mins": 60.0,
-    "hour": 3600.0, "hours": 3600.0, "hr": 3600.0, "hrs": 3600.0, "h": 3600.0,
-    "day": 86400.0, "days": 86400.0, "d": 86400.0,
+    "second": 1.0,
+    "seconds": 1.0,
+    "sec": 1.0,
+    "secs": 1.0,
+    "s": 1.0,
+    "minute": 60.0,
+    "minutes": 60.0,
+    "min": 60.0,
+    "mins": 60.0,
+    "hour": 3600.0,
+    "hours": 3600.0,
+    "hr": 3600.0,
+    "hrs": 3600.0,
+    "h": 3600.0,
+    "day": 86400.0,
+    "days": 86400.0,
+    "d": 86400.0,
 }
 
 TimeLike = datetime | np.datetime64 | str
@@ -92,7 +110,10 @@ def decode_times(ds: xr.Dataset, source: object = "<dataset>") -> NDArray[np.dat
     if m is None or m.group(1).lower() not in _UNIT_SECONDS:
         raise RomsError(source, f"time variable {name!r} has units {units!r}, expected '<unit> since <date>'")
     if calendar not in _STANDARD_CALENDARS:
-        raise RomsError(source, f"time variable {name!r} uses calendar {calendar!r}; only standard/gregorian calendars are supported")
+        raise RomsError(
+            source,
+            f"time variable {name!r} uses calendar {calendar!r}; only standard/gregorian calendars are supported",
+        )
     ref_text = m.group(2).strip().replace("T", " ").rstrip("Z").strip()
     ref_text = re.sub(r"\s*(UTC|GMT)$", "", ref_text)
     try:
@@ -108,7 +129,7 @@ def decode_times(ds: xr.Dataset, source: object = "<dataset>") -> NDArray[np.dat
 def _as_datetime64(t: TimeLike) -> np.datetime64:
     if isinstance(t, datetime):
         if t.tzinfo is not None:
-            t = t.astimezone(timezone.utc).replace(tzinfo=None)
+            t = t.astimezone(UTC).replace(tzinfo=None)
         return np.datetime64(t, "s")
     if isinstance(t, str):
         text = t.strip()
@@ -210,10 +231,15 @@ def _face_kind(var: xr.DataArray, rho_dims: tuple[str, str], which: str, source:
         return "xi"
     if which == "v" and eta_d.startswith("eta_v") or eta_d == "eta_v":
         return "eta"
-    raise RomsError(source, f"velocity {var.name!r} has horizontal dims {(eta_d, xi_d)}, expected rho dims {rho_dims} or the {'xi_u' if which == 'u' else 'eta_v'} staggered dim")
+    raise RomsError(
+        source,
+        f"velocity {var.name!r} has horizontal dims {(eta_d, xi_d)}, expected rho dims {rho_dims} or the {'xi_u' if which == 'u' else 'eta_v'} staggered dim",
+    )
 
 
-def _face_mask(ds: xr.Dataset, kind: str, mask_rho: NDArray[np.bool_], which: str, shape: tuple[int, ...]) -> NDArray[np.bool_] | None:
+def _face_mask(
+    ds: xr.Dataset, kind: str, mask_rho: NDArray[np.bool_], which: str, shape: tuple[int, ...]
+) -> NDArray[np.bool_] | None:
     if kind == "rho":
         return mask_rho
     name = "mask_u" if which == "u" else "mask_v"
@@ -231,7 +257,10 @@ def _derived_face_mask(mask_rho: NDArray[np.bool_], kind: str) -> NDArray[np.boo
 def _check_face_shape(kind: str, shape: tuple[int, int], ny: int, nx: int, name: str, source: object) -> None:
     expected = {"xi": (ny, nx - 1), "eta": (ny - 1, nx), "rho": (ny, nx)}[kind]
     if shape != expected:
-        raise RomsError(source, f"{name!r} has horizontal shape {shape}, expected {expected} for a {kind} variable on a {ny}x{nx} rho grid")
+        raise RomsError(
+            source,
+            f"{name!r} has horizontal shape {shape}, expected {expected} for a {kind} variable on a {ny}x{nx} rho grid",
+        )
 
 
 def _s_level_depths(ds: xr.Dataset, zeta: NDArray[np.float64] | None, source: object) -> NDArray[np.float64]:
@@ -261,9 +290,7 @@ def _s_level_depths(ds: xr.Dataset, zeta: NDArray[np.float64] | None, source: ob
     return ze + (ze + hh) * z0
 
 
-def _interp_in_z(
-    field: NDArray[np.float64], z: NDArray[np.float64], target: float
-) -> NDArray[np.float64]:
+def _interp_in_z(field: NDArray[np.float64], z: NDArray[np.float64], target: float) -> NDArray[np.float64]:
     """Linear interpolation along axis 1 of ``field`` (``(nt, nz, ny, nx)``) at height ``target``
     (metres, negative down) given level heights ``z`` (broadcastable, increasing along axis 1).
     Targets above the top level take the top value, below the deepest level the deepest value."""
@@ -306,7 +333,10 @@ def _select_records(
     if method == "nearest" or len(times) == 1:
         return [(int(np.argmin(np.abs(secs))), int(np.argmin(np.abs(secs))), 0.0)]
     if t < times[0] or t > times[-1]:
-        raise RomsError(source, f"time {t} is outside the file's records {times[0]} .. {times[-1]}; use time_method='nearest' to take the closest record")
+        raise RomsError(
+            source,
+            f"time {t} is outside the file's records {times[0]} .. {times[-1]}; use time_method='nearest' to take the closest record",
+        )
     k1 = int(np.searchsorted(times, t, side="left"))
     if times[k1] == t:
         return [(k1, k1, 0.0)]
@@ -341,7 +371,10 @@ def read_layer(
         RomsError: the file is missing or malformed; the message names the file and the problem.
     """
     if depth is None or not np.isfinite(depth) or depth < 0:
-        raise RomsError(source if not isinstance(source, xr.Dataset) else "<dataset>", f"depth must be a finite number of metres >= 0 (positive down), got {depth!r}")
+        raise RomsError(
+            source if not isinstance(source, xr.Dataset) else "<dataset>",
+            f"depth must be a finite number of metres >= 0 (positive down), got {depth!r}",
+        )
     if isinstance(source, xr.Dataset):
         ds, name = source, str(source.encoding.get("source", "<dataset>"))
     else:
@@ -449,7 +482,10 @@ def _read_layer(
     if not finite[:, ~land].any():
         raise RomsError(name, f"velocity {un}/{vn} is NaN on every water cell at depth {depth} m")
     if np.nanmax(np.hypot(u, v)) > 20.0:
-        raise RomsError(name, f"velocities up to {np.nanmax(np.hypot(u, v)):.3g} exceed 20 m/s: units are not m/s or fill values are not marked")
+        raise RomsError(
+            name,
+            f"velocities up to {np.nanmax(np.hypot(u, v)):.3g} exceed 20 m/s: units are not m/s or fill values are not marked",
+        )
 
     lon = np.asarray(ds["lon_rho"].values, dtype=np.float64)
     lat = np.asarray(ds["lat_rho"].values, dtype=np.float64)
@@ -467,19 +503,36 @@ def _read_layer(
             dx, dy = 1.0 / pm, 1.0 / pn
 
     rec_times = np.array(
-        [times_all[k0] if k0 == k1 else times_all[k0] + np.timedelta64(int(round(w * (times_all[k1] - times_all[k0]).astype("timedelta64[s]").astype(np.int64))), "s") for k0, k1, w in records],
+        [
+            times_all[k0]
+            if k0 == k1
+            else times_all[k0]
+            + np.timedelta64(
+                int(round(w * (times_all[k1] - times_all[k0]).astype("timedelta64[s]").astype(np.int64))), "s"
+            )
+            for k0, k1, w in records
+        ],
         dtype="datetime64[s]",
     )
     return Layer(
-        lon=lon, lat=lat, x=x, y=y, dx=dx, dy=dy, u=u, v=v, land=land, times=rec_times,
-        depth=depth, projection=proj, source=name,
+        lon=lon,
+        lat=lat,
+        x=x,
+        y=y,
+        dx=dx,
+        dy=dy,
+        u=u,
+        v=v,
+        land=land,
+        times=rec_times,
+        depth=depth,
+        projection=proj,
+        source=name,
         attrs={"velocity": f"{un}/{vn}", "vertical": zaxis or "surface"},
     )
 
 
-def read_series(
-    paths: Sequence[str | os.PathLike[str]], depth: float = 0.0
-) -> Layer:
+def read_series(paths: Sequence[str | os.PathLike[str]], depth: float = 0.0) -> Layer:
     """Read every record of several files on the same grid into one time-ordered layer."""
     layers = [read_layer(p, depth=depth) for p in paths]
     if not layers:
@@ -494,7 +547,18 @@ def read_series(
     v = np.concatenate([lay.v for lay in layers])[order]
     land = np.logical_or.reduce([lay.land for lay in layers])
     return Layer(
-        lon=base.lon, lat=base.lat, x=base.x, y=base.y, dx=base.dx, dy=base.dy, u=u, v=v,
-        land=land, times=times[order], depth=base.depth, projection=base.projection,
-        source=";".join(lay.source for lay in layers), attrs=base.attrs,
+        lon=base.lon,
+        lat=base.lat,
+        x=base.x,
+        y=base.y,
+        dx=base.dx,
+        dy=base.dy,
+        u=u,
+        v=v,
+        land=land,
+        times=times[order],
+        depth=base.depth,
+        projection=base.projection,
+        source=";".join(lay.source for lay in layers),
+        attrs=base.attrs,
     )

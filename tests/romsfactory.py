@@ -64,7 +64,11 @@ def roms_dataset(
         },
         coords={
             "s_rho": ("s_rho", s),
-            "ocean_time": ("ocean_time", np.arange(nt) * 3600.0, {"units": "seconds since 2020-01-01 00:00:00", "calendar": "gregorian"}),
+            "ocean_time": (
+                "ocean_time",
+                np.arange(nt) * 3600.0,
+                {"units": "seconds since 2020-01-01 00:00:00", "calendar": "gregorian"},
+            ),
         },
     )
     return ds

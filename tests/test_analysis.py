@@ -92,7 +92,7 @@ def test_classes_and_domiciles_match_brute_force(seed, n, density):
         D = P.toarray()
         onehot = np.zeros((n, g.n_attractors))
         onehot[persistent, g.attractor[persistent]] = 1
-        Xd = np.linalg.solve(np.eye(T.size) - D[np.ix_(T, T)], D[T] [:, persistent] @ onehot[persistent])
+        Xd = np.linalg.solve(np.eye(T.size) - D[np.ix_(T, T)], D[T][:, persistent] @ onehot[persistent])
         np.testing.assert_allclose(X[T], Xd, atol=1e-8)
 
 

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from driftloc import fields
-from driftloc.cellmap import RULES, build_chain, grid_from_layer, perfect_images
 from driftloc.analysis import analyze
+from driftloc.cellmap import RULES, build_chain, grid_from_layer, perfect_images
 
 
 def test_perfect_image_of_uniform_drift_is_the_shifted_cell():

@@ -129,7 +129,9 @@ def test_messy_file_packed_rho_shaped_and_nonnan_land(tmp_path, wcofs_path):
         {
             "u": (("ocean_time", "eta_rho", "xi_rho"), np.nan_to_num(ref.u)),
             "v": (("ocean_time", "eta_rho", "xi_rho"), np.nan_to_num(ref.v)),
-            "mask_rho": ds.mask_rho, "lon_rho": ds.lon_rho, "lat_rho": ds.lat_rho,
+            "mask_rho": ds.mask_rho,
+            "lon_rho": ds.lon_rho,
+            "lat_rho": ds.lat_rho,
             "lon_u": (("eta_u", "xi_u"), np.zeros((ny, nx - 1))),
             "angle": (("eta_rho", "xi_rho"), np.zeros((ny, nx))),
         },
@@ -155,8 +157,16 @@ def test_surface_only_file_is_depth_zero(wcofs_path):
         (lambda ds: ds.drop_vars(["u", "v"]), "no velocity variables"),
         (lambda ds: ds.drop_vars(["mask_rho"]), "mask_rho"),
         (lambda ds: ds.drop_vars(["lon_rho"]), "lon_rho"),
-        (lambda ds: ds.drop_vars("u").assign(u=(("ocean_time", "s_rho", "eta_u", "xi_w"), ds.u.values[..., :5])), "horizontal dims"),
-        (lambda ds: ds.drop_vars(["u", "mask_u"]).assign(u=(("ocean_time", "s_rho", "eta_u", "xi_u"), np.zeros((2, 5, 8, 8)))), "horizontal shape"),
+        (
+            lambda ds: ds.drop_vars("u").assign(u=(("ocean_time", "s_rho", "eta_u", "xi_w"), ds.u.values[..., :5])),
+            "horizontal dims",
+        ),
+        (
+            lambda ds: ds.drop_vars(["u", "mask_u"]).assign(
+                u=(("ocean_time", "s_rho", "eta_u", "xi_u"), np.zeros((2, 5, 8, 8)))
+            ),
+            "horizontal shape",
+        ),
         (lambda ds: ds.assign(u=ds.u * np.nan, v=ds.v * np.nan), "NaN on every water cell"),
         (lambda ds: ds.assign(mask_rho=ds.mask_rho * 0), "every cell as land"),
         (lambda ds: ds.drop_vars(["Cs_r"]), "Cs_r"),
