@@ -1,0 +1,221 @@
+"""Baselines the HMM localizer is compared with (all in the model's field, none sees the truth).
+
+:func:`dead_reckoning`
+    Advect the start fix through the model's field with RK4 and no compass: what a forecast
+    alone predicts.
+:func:`particle_filter`
+    A bootstrap particle filter in continuous space: particles advected through the model's
+    field with RK4 plus a random walk (diffusivity ``K``), weighted each interval by the compass
+    likelihood of the particle's own cell-to-cell move under the HMM's emission model, resampled
+    (systematic) when the effective sample size drops below a threshold. Its estimate per step is
+    the weighted mean position (a filtering estimate: it does not use later readings).
+:func:`straight_line`
+    With both GPS fixes, the positions on the straight line from start to end fix, uniformly in
+    time.
+
+Positions are returned as :class:`Estimate` (degrees and metres on the model's local plane).
+The uniform-start HMM baseline is :func:`driftloc.hmm.localize` with ``start="uniform"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from driftloc.cellmap import Chain
+from driftloc.hmm import Emission, check_interval
+from driftloc.log import CompassLog
+from driftloc.simulate import BoundaryMode, GridField, advect
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """An estimated track of T + 1 points.
+
+    Attributes:
+        lon, lat: ``(T + 1,)`` float64 degrees.
+        x, y: ``(T + 1,)`` float64 metres on the model's local plane.
+        ess: ``(T + 1,)`` float64 effective sample size before resampling (particle filter
+            only, else ``None``).
+    """
+
+    lon: NDArray[np.float64]
+    lat: NDArray[np.float64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    ess: NDArray[np.float64] | None = None
+
+
+def chain_diffusivity(chain: Chain, record: int = 0) -> float:
+    """Diffusivity in m^2/s equivalent to the chain's own motion uncertainty.
+
+    For every cell the variance (per axis, metres^2) of the next cell's centre under row ``i`` of
+    ``P[record]`` is ``E[x'^2] - E[x']^2`` (vectorised sparse products); the mean over cells and
+    the two axes divided by ``2 dt`` is the ``K`` of a random walk with the same spread per step.
+    Used as the particle filter's default so that it has the same motion prior as the HMM.
+    """
+    P = chain.P[record]
+    g = chain.grid
+    var = np.zeros(chain.n, dtype=np.float64)
+    for c in (g.x, g.y):
+        m1 = P @ c
+        m2 = P @ (c * c)
+        var += np.maximum(m2 - m1 * m1, 0.0)
+    return float(np.mean(var / 2.0) / (2.0 * chain.dt))
+
+
+def dead_reckoning(
+    field: GridField,
+    log: CompassLog,
+    *,
+    dt: float,
+    start_record: int = 0,
+    substep_s: float = 3600.0,
+    boundary: BoundaryMode | str = "stop",
+) -> Estimate:
+    """RK4 path of the start fix through ``field`` (the model's) for the log's T intervals."""
+    e0, x0 = field.from_lonlat(log.start.lon, log.start.lat)
+    e0, x0 = _snap_inside(field, e0, x0)
+    pe, px = advect(
+        field,
+        e0,
+        x0,
+        steps=log.n_steps,
+        dt=dt,
+        substep_s=substep_s,
+        start_record=start_record,
+        boundary=boundary,
+    )
+    lon, lat, x, y = field.to_lonlat(pe[:, 0], px[:, 0])
+    return Estimate(lon=lon, lat=lat, x=x, y=y)
+
+
+def straight_line(field: GridField, log: CompassLog) -> Estimate:
+    """Positions on the segment from the start fix to the end fix, uniform in time (metres on
+    the local plane). Raises ``ValueError`` when the log has no end fix."""
+    if log.end is None:
+        raise ValueError(f"log {log.log_id!r} has no end fix: no straight-line baseline")
+    proj = field.projection
+    x0, y0 = proj.forward(log.start.lon, log.start.lat)
+    x1, y1 = proj.forward(log.end.lon, log.end.lat)
+    f = np.linspace(0.0, 1.0, log.n_steps + 1, dtype=np.float64)
+    x = float(x0) + f * (float(x1) - float(x0))
+    y = float(y0) + f * (float(y1) - float(y0))
+    lon, lat = proj.inverse(x, y)
+    return Estimate(lon=lon, lat=lat, x=x, y=y)
+
+
+def particle_filter(
+    chain: Chain,
+    log: CompassLog,
+    rng: np.random.Generator,
+    *,
+    field: GridField | None = None,
+    emission: Emission | None = None,
+    n_particles: int = 1000,
+    diffusivity: float | None = None,
+    substep_s: float = 3600.0,
+    start_record: int = 0,
+    resample_below: float = 0.5,
+    boundary: BoundaryMode | str = "stop",
+) -> Estimate:
+    """Bootstrap particle filter on the continuous model field (see the module docs).
+
+    Args:
+        chain: the model (its grid and, for ``emission.kind == "flow"``, its cell velocities).
+        log: the compass log; its interval must equal ``chain.dt``.
+        field: the model's continuous field (default ``GridField.from_chain(chain)``).
+        emission: the compass likelihood (default the HMM's :class:`Emission`).
+        n_particles: M particles, all starting at the start fix.
+        diffusivity: random-walk diffusivity K in m^2/s (default :func:`chain_diffusivity`,
+            the HMM's own motion spread).
+        resample_below: resample when the effective sample size is below this fraction of M.
+
+    Returns:
+        :class:`Estimate` of the weighted mean position at each of the T + 1 times, and the ESS.
+    """
+    check_interval(chain, log)
+    if n_particles < 1:
+        raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+    em = emission if emission is not None else Emission()
+    fld = field if field is not None else GridField.from_chain(chain)
+    K = chain_diffusivity(chain, start_record) if diffusivity is None else float(diffusivity)
+    Q = em.matrix()
+    obs = log.observations.astype(np.int64)
+    e0, x0 = fld.from_lonlat(log.start.lon, log.start.lat)
+    e0, x0 = _snap_inside(fld, e0, x0)
+    pe = np.full(n_particles, float(e0[0]), dtype=np.float64)
+    px = np.full(n_particles, float(x0[0]), dtype=np.float64)
+    logw = np.zeros(n_particles, dtype=np.float64)
+    T = obs.size
+    out_x = np.empty(T + 1, dtype=np.float64)
+    out_y = np.empty(T + 1, dtype=np.float64)
+    ess = np.empty(T + 1, dtype=np.float64)
+    mx, my = fld.to_metres(pe, px)
+    out_x[0], out_y[0], ess[0] = float(mx.mean()), float(my.mean()), float(n_particles)
+    cells = fld.cells(pe, px)
+    for t in range(T):
+        ae, ax = advect(
+            fld,
+            pe,
+            px,
+            steps=1,
+            dt=chain.dt,
+            substep_s=substep_s,
+            diffusivity=K,
+            rng=rng,
+            start_record=start_record + t,
+            boundary=boundary,
+        )
+        pe, px = ae[1], ax[1]
+        new_cells = fld.cells(pe, px)
+        rec = min(start_record + t, len(chain.P) - 1)
+        sym = em.edge_symbols(chain, rec, cells, new_cells).astype(np.int64)
+        with np.errstate(divide="ignore"):
+            logw = logw + np.log(Q[sym, obs[t]])
+        w = _normalised(logw)
+        mx, my = fld.to_metres(pe, px)
+        out_x[t + 1] = float(w @ mx)
+        out_y[t + 1] = float(w @ my)
+        ess[t + 1] = 1.0 / float(np.sum(w * w))
+        cells = new_cells
+        if ess[t + 1] < resample_below * n_particles:
+            idx = _systematic(w, rng)
+            pe, px, cells = pe[idx], px[idx], cells[idx]
+            logw = np.zeros(n_particles, dtype=np.float64)
+    lon, lat = fld.projection.inverse(out_x, out_y)
+    return Estimate(lon=lon, lat=lat, x=out_x, y=out_y, ess=ess)
+
+
+def _normalised(logw: NDArray[np.float64]) -> NDArray[np.float64]:
+    m = float(np.max(logw))
+    if not np.isfinite(m):  # every particle impossible: fall back to uniform weights
+        return np.full(logw.size, 1.0 / logw.size)
+    w = np.exp(logw - m)
+    return w / w.sum()
+
+
+def _systematic(w: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.int64]:
+    """Systematic resampling: ``(M,)`` int64 indices drawn with probabilities ``w``."""
+    m = w.size
+    pos = (rng.random() + np.arange(m, dtype=np.float64)) / m
+    cdf = np.cumsum(w)
+    cdf[-1] = 1.0
+    return np.searchsorted(cdf, pos, side="right").astype(np.int64).clip(0, m - 1)
+
+
+def _snap_inside(
+    field: GridField, e: NDArray[np.float64], x: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Move positions that are not in water to the centre of their nearest water cell."""
+    ok = field.inside(e, x)
+    if ok.all():
+        return e, x
+    xm, ym = field.to_metres(e, x)
+    c = field.grid.nearest(xm, ym)
+    return (
+        np.where(ok, e, field.grid.iy[c].astype(np.float64)),
+        np.where(ok, x, field.grid.ix[c].astype(np.float64)),
+    )
