@@ -21,6 +21,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.exc import DBAPIError, DisconnectionError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from driftloc.errors import DriftlocError, ImpossibleLogError, LogError, ModelError
@@ -157,6 +158,7 @@ _TABLE: dict[type[BaseException], tuple[int, str, str]] = {
     DriftlocError: (422, "invalid-input", "Invalid input"),
     OperationalError: (503, "database-unavailable", "Database unavailable"),
     DisconnectionError: (503, "database-unavailable", "Database unavailable"),
+    PoolTimeoutError: (503, "database-unavailable", "Database unavailable"),
 }
 _RETRY_AFTER_S = "1"
 
@@ -273,7 +275,7 @@ async def _handle(request: Request, exc: Exception) -> JSONResponse:
 def install(app: FastAPI) -> None:
     """Map every exception raised while handling a request to problem+json."""
     for cls in (ServiceError, RequestValidationError, StarletteHTTPException, DriftlocError,
-                DBAPIError, DisconnectionError, Exception):
+                DBAPIError, DisconnectionError, PoolTimeoutError, Exception):
         app.add_exception_handler(cls, _handle)
 
 

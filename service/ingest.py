@@ -177,7 +177,7 @@ def _resume(
             return IngestResult(log_outs(session, [row])[0], True)
         if row.status == LogStatus.failed and row.problem:
             raise StoredProblem(row.problem)
-        token = _claim(session, row, options.lease_s)
+        token = claim(session, row, options.lease_s)
         if token is not None:
             return IngestResult(process_log(session, registry, row, compass_log, token), False)
         if time.monotonic() >= deadline:
@@ -190,7 +190,7 @@ def _resume(
         delay = min(2 * delay, 0.2)
 
 
-def _claim(session: Session, row: Log, lease_s: float) -> str | None:
+def claim(session: Session, row: Log, lease_s: float) -> str | None:
     """Take the lease of a ``received`` log nobody holds (or whose holder died) or of an
     ``unmatched`` log; the new token, or ``None`` if another request holds it."""
     token = uuid.uuid4().hex
@@ -209,14 +209,22 @@ def _claim(session: Session, row: Log, lease_s: float) -> str | None:
     return token if res.rowcount == 1 else None
 
 
+def reprocess_log(
+    session: Session, registry: ModelRegistry, row: Log, *, lease_s: float = 60.0
+) -> LogOut | None:
+    """Process a stored ``unmatched`` log (e.g. after a model covering it was registered) or a
+    ``received`` one whose request died; ``None`` if another request holds it. Raises as
+    :func:`ingest_log` when it is still unmatched or the model rejects it."""
+    token = claim(session, row, lease_s)
+    if token is None:
+        return None
+    return process_log(session, registry, row, CompassLog.model_validate_json(row.raw), token)
+
+
 def process_log(
     session: Session, registry: ModelRegistry, row: Log, compass_log: CompassLog, token: str
 ) -> LogOut:
-    """Match, localize and store the result of a stored log whose lease ``token`` we hold.
-
-    Also the entry point for reprocessing (e.g. ``unmatched`` logs after a model rebuild):
-    claim the lease, parse ``row.raw`` and call this.
-    """
+    """Match, localize and store the result of a stored log whose lease ``token`` we hold."""
     url = log_path(row.drifter_id, row.log_id)
     record: ModelRecord | None = None
     try:
@@ -327,7 +335,7 @@ def _store_track(
     )
     _flip(session, row, token, status=LogStatus.done, model_id=record.id, problem=None,
           log_probability=float(track.log_probability))
-    session.execute(insert(TrackPoint), points)
+    session.execute(insert(TrackPoint.__table__), points)  # Core executemany: no ORM bulk step
     session.execute(insert(Region).values(log_pk=row.id, **region.model_dump()))
     session.execute(
         update(Drifter)

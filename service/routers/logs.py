@@ -58,7 +58,12 @@ def _ingest(services: Services, session: Session, drifter_id: str, log: CompassL
     openapi_extra=_LOG_BODY,
     responses={
         201: {"description": "localized: the track summary; its URL in Location",
-              "headers": {"Location": {"schema": {"type": "string"}}}},
+              "headers": {
+                  "Location": {"schema": {"type": "string"}},
+                  "Idempotent-Replayed": {
+                      "description": "true when this is the stored answer to an earlier upload",
+                      "schema": {"type": "string", "enum": ["true"]}},
+              }},
         **problem_responses(409, 413, 422, 503),
     },
 )

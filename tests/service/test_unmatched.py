@@ -90,3 +90,30 @@ async def test_log_the_model_rejects_is_422_and_stored_failed(client, drifter_id
     assert stored["status"] == "failed" and stored["problem"]["detail"] == problem["detail"]
     again = await client.post(url, json=body(log))
     assert again.status_code == 422 and again.json()["detail"] == problem["detail"]
+
+
+async def test_reprocess_log_localizes_a_stored_unmatched_log(app, client, drifter_id, make_log,
+                                                             service_dir):
+    from sqlalchemy import select
+
+    from service.ingest import reprocess_log
+    from service.models import Log
+
+    log = make_log(53, steps=8, start_time=datetime(2025, 6, 1, tzinfo=UTC))
+    url = f"/drifters/{drifter_id}/logs"
+    assert (await client.post(url, json=body(log))).status_code == 422
+    services = app.state.services
+    later = build_model(sample_path(), out=service_dir / "models" / "wcofs-2y-b",
+                        dt=SAMPLE_DT_S, validity_s=2 * 365 * 86400.0)
+    with services.sessions() as s:
+        services.registry.register(s, str(later.path))
+        try:
+            row = s.scalars(select(Log).where(Log.drifter_id == drifter_id)).one()
+            s.commit()
+            out = reprocess_log(s, services.registry, row)
+            assert out is not None and out.status == "done" and out.model_id == later.meta.model_id
+        finally:
+            s.get(ModelRecord, later.meta.model_id).status = ModelStatus.inactive
+            s.commit()
+    stored = (await client.get(f"{url}/{log.log_id}")).json()
+    assert stored["status"] == "done" and stored["last"]["time"].startswith("2025-06-05")
