@@ -42,10 +42,19 @@ Algorithms
 Per record the transition matrix is stored by destination (CSC): for each cell ``j`` its
 predecessors ``i``, ``log P_ij``, ``P_ij`` and the true symbol of ``i -> j``. A Viterbi step is
 ``delta'[j] = max_i delta[i] + log P_ij + log Q[sym_ij, o_t]`` over the <= a few dozen
-predecessors of ``j``: O(T * nnz) time in a numba kernel parallel over destinations, never a
-dense ``N x N`` array. Back-pointers are the predecessor *slot* (position in ``j``'s list),
-``(T, N)`` uint8 when every in-degree is <= 255 (uint16 / uint32 otherwise), so memory is
-``T * N`` bytes plus the chain.
+predecessors of ``j``: O(T * nnz) time in a numba kernel, never a dense ``N x N`` array.
+Back-pointers are the predecessor *slot* (position in ``j``'s list), ``(T, N)`` uint8 when
+every in-degree is <= 255 (uint16 / uint32 otherwise), so memory is ``T * N`` bytes plus the
+chain. Entries pack source and symbol in one uint32 and keep ``log P`` in float32: the pass is
+memory bound, and this halves the bytes per entry (scores stay float64).
+
+The Viterbi kernel runs in blocks of K steps (default 8). Cells are numbered row-major, so a
+score moves at most ``halo`` ids per step (a few grid rows). Each of the ``threads`` parts of
+the cell range computes, inside a block, a trapezoid that widens by ``halo`` per remaining
+step, so parts never wait for each other inside a block: one barrier per K steps instead of one
+per step, which matters on shared machines where a barrier can cost a scheduler time slice.
+Inside a part the K steps advance as a wavefront over the cells, so the chain's entries are
+read from memory about once per block instead of once per step.
 
 Forward-backward is the scaled algorithm (each forward vector normalised to sum 1, the scale
 factors give the log-likelihood). To keep memory at ``O(sqrt(T) N)`` instead of ``O(T N)``, the
@@ -199,11 +208,14 @@ class Predecessors:
         logp: ``(E,)`` float32 ``log P[src, j]``. Single precision halves the bytes streamed per
             step (the Viterbi pass is memory bound); scores accumulate in float64 and the log-
             probability of the decoded path is recomputed exactly in float64.
+        halo: ``max |src - j|`` over the entries, in cell ids: how far (in row-major order) a
+            cell's score can travel in one step. Drives the blocked schedule.
     """
 
     ptr: NDArray[np.int64]
     code: NDArray[np.uint32]
     logp: NDArray[np.float32]
+    halo: int = 0
 
     @property
     def src(self) -> NDArray[np.int64]:
@@ -257,7 +269,10 @@ def _compressed(chain: Chain, record: int, emission: Emission, by: Literal["dst"
 def build_predecessors(chain: Chain, record: int, emission: Emission) -> Predecessors:
     """The :class:`Predecessors` of ``chain.P[record]`` under ``emission`` (vectorised)."""
     ptr, code, p = _compressed(chain, record, emission, "dst")
-    return Predecessors(ptr=ptr, code=code, logp=np.log(p).astype(np.float32))
+    src = (code & np.uint32(CELL_MASK)).astype(np.int64)
+    dst = np.repeat(np.arange(ptr.size - 1, dtype=np.int64), np.diff(ptr))
+    halo = int(np.abs(src - dst).max(initial=0))
+    return Predecessors(ptr=ptr, code=code, logp=np.log(p).astype(np.float32), halo=halo)
 
 
 def build_links(chain: Chain, record: int, emission: Emission, by: Literal["dst", "src"]) -> Links:
@@ -340,36 +355,84 @@ def _stack(parts: Sequence[Any], names: Sequence[str]) -> tuple[NDArray[np.int64
 # ----------------------------------------------------------------------------------------------
 
 
-@numba.njit(parallel=True, cache=True)
-def _viterbi_pass(buf, obs, blk, ptr, code, logp, logqt, back):  # pragma: no cover - jit
-    """Max-product recursion. ``buf`` (2, N): row 0 holds log pi on entry; after step t the
-    scores are in row (t + 1) % 2. ``back`` (T, N) receives predecessor slots. Returns the first
-    step after which every score is -inf, or -1. Ties keep the lowest slot (lowest source id)."""
+def _viterbi_blocks(buf, obs, blk, ptr, code, logp, logqt, back, halo, K, parts, chunk,
+                    alive):  # pragma: no cover - compiled below
+    """Max-product recursion in blocks of K steps, ``parts`` independent trapezoids per block.
+
+    ``buf`` ``(K + 1, N)`` float64 rotating score rows: row ``t % (K + 1)`` holds the scores
+    after t steps (row 0 = log pi on entry). ``back`` ``(T, N)`` receives predecessor slots,
+    ``alive`` ``(parts, T)`` int64 zeros receives per-part counts of finite scores.
+
+    Part q owns cells ``[lo, hi)``. Within a block, step s (1..K) of part q covers
+    ``[lo - (K - s) halo, hi + (K - s) halo)``: exactly what step s + 1 reads, so the parts need
+    no synchronisation inside a block (overlaps are computed twice, with identical results) and
+    there is one barrier per K steps instead of one per step. Inside a part the K steps advance
+    as a wavefront, step s trailing step s - 1 by ``halo`` cells, so each entry of the chain is
+    read from memory about once per block instead of once per step.
+
+    Returns the first step after which every score is -inf, or -1. Ties keep the lowest slot.
+    """
     n = buf.shape[1]
-    for t in range(obs.size):
-        cur = buf[t % 2]
-        nxt = buf[(t + 1) % 2]
-        b = blk[t]
-        lq = logqt[obs[t]]
-        bt = back[t]
-        alive = 0
-        for j in prange(n):
-            e0 = ptr[b, j]
-            e1 = ptr[b, j + 1]
-            best = -np.inf
-            arg = 0
-            for e in range(e0, e1):
-                c = code[e]
-                val = cur[c & 0x0FFFFFFF] + logp[e] + lq[c >> 28]
-                gt = val > best  # branch-free select: the comparison is unpredictable
-                best = val if gt else best
-                arg = (e - e0) if gt else arg
-            nxt[j] = best
-            bt[j] = arg
-            alive += 1 if best > -np.inf else 0
-        if alive == 0:
-            return t
+    T = obs.size
+    R = buf.shape[0]
+    for t0 in range(0, T, K):
+        kk = min(K, T - t0)
+        for q in prange(parts):
+            lo = q * n // parts
+            hi = (q + 1) * n // parts
+            los = np.empty(kk + 1, dtype=np.int64)
+            his = np.empty(kk + 1, dtype=np.int64)
+            done = np.empty(kk + 1, dtype=np.int64)
+            for s in range(kk + 1):
+                ext = (kk - s) * halo
+                los[s] = max(0, lo - ext)
+                his[s] = min(n, hi + ext)
+                done[s] = los[s]
+            done[0] = his[0]  # the block's input row is complete
+            while done[kk] < his[kk]:
+                for s in range(1, kk + 1):
+                    if s == 1:
+                        lim = min(his[1], done[1] + chunk)
+                    elif done[s - 1] >= his[s - 1]:
+                        lim = his[s]
+                    else:
+                        lim = min(his[s], done[s - 1] - halo)
+                    if lim <= done[s]:
+                        continue
+                    t = t0 + s - 1
+                    cur = buf[t % R]
+                    nxt = buf[(t + 1) % R]
+                    b = blk[t]
+                    lq = logqt[obs[t]]
+                    bt = back[t]
+                    cnt = 0
+                    for j in range(done[s], lim):
+                        e0 = ptr[b, j]
+                        e1 = ptr[b, j + 1]
+                        best = -np.inf
+                        arg = 0
+                        for e in range(e0, e1):
+                            c = code[e]
+                            val = cur[c & 0x0FFFFFFF] + logp[e] + lq[c >> 28]
+                            gt = val > best  # branch-free select: unpredictable comparison
+                            best = val if gt else best
+                            arg = (e - e0) if gt else arg
+                        nxt[j] = best
+                        bt[j] = arg
+                        cnt += 1 if (best > -np.inf and j >= lo and j < hi) else 0
+                    alive[q, t] += cnt
+                    done[s] = lim
+        for t in range(t0, t0 + kk):
+            tot = 0
+            for q in range(parts):
+                tot += alive[q, t]
+            if tot == 0:
+                return t
     return -1
+
+
+_viterbi_parallel = numba.njit(parallel=True, cache=True)(_viterbi_blocks)
+_viterbi_serial = numba.njit(cache=True)(_viterbi_blocks)
 
 
 @numba.njit(cache=True)
@@ -384,7 +447,6 @@ def _backtrack(last, back, blk, ptr, code):  # pragma: no cover - jit
     return path
 
 
-@numba.njit(parallel=True, cache=True)
 def _forward_pass(buf, obs, blk, ptr, code, p, qt, every, store, scales):  # pragma: no cover
     """Scaled forward recursion. ``buf`` (2, N): row 0 holds a normalised alpha_0 on entry;
     after step t the normalised alpha_{t+1} is in row (t + 1) % 2 and its pre-normalisation sum
@@ -417,7 +479,6 @@ def _forward_pass(buf, obs, blk, ptr, code, p, qt, every, store, scales):  # pra
     return -1
 
 
-@numba.njit(parallel=True, cache=True)
 def _backward_block(out, alphas, obs, blk, ptr, code, p, qt, scales):  # pragma: no cover
     """Scaled backward recursion over K steps. ``out`` (K + 1, N): row K holds beta at the block
     end on entry; rows K-1..0 receive beta_t, set to 0 where ``alphas[k]`` (the forward vector)
@@ -439,6 +500,38 @@ def _backward_block(out, alphas, obs, blk, ptr, code, p, qt, scales):  # pragma:
                 cur[i] = acc * inv
             else:
                 cur[i] = 0.0
+
+
+_forward_parallel = numba.njit(parallel=True, cache=True)(_forward_pass)
+_forward_serial = numba.njit(cache=True)(_forward_pass)
+_backward_parallel = numba.njit(parallel=True, cache=True)(_backward_block)
+_backward_serial = numba.njit(cache=True)(_backward_block)
+
+#: below this many transition entries per step the serial kernels are used: a parallel region
+#: costs microseconds on an idle machine and a scheduler time slice when cores are contended
+PARALLEL_MIN_ENTRIES = 400_000
+#: Viterbi block length (steps per barrier) and wavefront chunk (cells)
+BLOCK_STEPS = 8
+CHUNK_CELLS = 1024
+
+
+def _threads(threads: int | None, entries: int) -> int:
+    """Number of parallel parts: ``threads`` if given, else numba's thread count for large
+    problems and 1 for small ones."""
+    if threads is not None:
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        return int(threads)
+    return 1 if entries < PARALLEL_MIN_ENTRIES else max(1, numba.get_num_threads())
+
+
+def _block_steps(n: int, halo: int, parts: int, n_steps: int) -> int:
+    """Steps per block: :data:`BLOCK_STEPS`, fewer when the trapezoid overlaps (about
+    ``K * halo`` cells per part boundary) would exceed ~10 % of a part."""
+    k = BLOCK_STEPS
+    if parts > 1 and halo > 0:
+        k = min(k, max(1, int(0.1 * (n / parts) / halo)))
+    return max(1, min(k, n_steps))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -512,6 +605,8 @@ def viterbi(
     end_log: ArrayLike | None = None,
     start_record: int = 0,
     emission: Emission | None = None,
+    threads: int | None = None,
+    block_steps: int | None = None,
 ) -> ViterbiResult:
     """Most likely cell sequence for a compass log.
 
@@ -523,9 +618,19 @@ def viterbi(
         end_log: optional ``(N,)`` log-weights of the final cell (0 = no penalty, -inf =
             forbidden), e.g. from :func:`end_log_weights`.
         start_record: chain record of the first interval (time-varying chains).
+        threads: parallel parts (default: numba's thread count when the chain has at least
+            :data:`PARALLEL_MIN_ENTRIES` entries, else 1).
+        block_steps: steps per block K (default :func:`_block_steps`); a tuning knob, the result
+            does not depend on it.
+
+    Memory: ``T * N`` bytes of back-pointers (uint8 slots; 2 or 4 bytes when a cell has more
+    than 255 / 65535 predecessors), ``(K + 1) * N`` float64 scores and the chain's structure.
 
     Returns:
-        :class:`ViterbiResult` ``(path, log_probability)``; ties go to the lowest cell id.
+        :class:`ViterbiResult` ``(path, log_probability)``; ties go to the lowest slot (lowest
+        source id). The path is optimal for log P rounded to float32 (at most ~1e-7 relative per
+        step from the exact optimum); the returned log-probability is that of the path, exactly
+        in float64.
 
     Raises:
         ImpossibleLogError: no path has positive probability; ``step`` is the first reading
@@ -539,15 +644,22 @@ def viterbi(
     preds = [hmm.predecessors(r) for r in used]
     ptr, (code, logp) = _stack(preds, ("code", "logp"))
     max_in = max(pr.max_indegree for pr in preds)
+    halo = max(pr.halo for pr in preds)
+    parts = _threads(threads, int(code.size // len(preds)))
+    K = _block_steps(hmm.n, halo, parts, int(obs.size)) if block_steps is None else block_steps
+    if K < 1:
+        raise ValueError(f"block_steps must be >= 1, got {block_steps}")
     back = np.empty((obs.size, hmm.n), dtype=_slot_dtype(max_in))
-    buf = np.empty((2, hmm.n), dtype=np.float64)
+    buf = np.empty((K + 1, hmm.n), dtype=np.float64)
     with np.errstate(divide="ignore"):
         buf[0] = np.log(pi)
     logqt = np.ascontiguousarray(hmm.logQ.T)
-    dead = _viterbi_pass(buf, obs, blk, ptr, code, logp, logqt, back)
+    alive = np.zeros((parts, obs.size), dtype=np.int64)
+    kernel = _viterbi_parallel if parts > 1 else _viterbi_serial
+    dead = kernel(buf, obs, blk, ptr, code, logp, logqt, back, halo, K, parts, CHUNK_CELLS, alive)
     if dead >= 0:
         raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
-    final = buf[obs.size % 2]
+    final = buf[obs.size % (K + 1)]
     if end is not None:
         final = final + end
     last = int(np.argmax(final))
@@ -701,11 +813,13 @@ def forward_backward(
     marginals: bool = False,
     max_dense: int = MAX_DENSE_ENTRIES,
     emission: Emission | None = None,
+    threads: int | None = None,
 ) -> Posterior:
     """Posterior marginals of the cell at every step (scaled forward-backward, checkpointed).
 
     Args:
-        model, observations, start_prob, end_log, start_record, emission: as :func:`viterbi`.
+        model, observations, start_prob, end_log, start_record, emission, threads: as
+            :func:`viterbi` (one parallel region per step: parallel only for large chains).
         path: optional ``(T + 1,)`` cells whose marginal is reported per step (the Viterbi path).
         level: credible-region probability (0.9 = smallest set holding >= 90 %).
         marginals: also return the dense ``(T + 1, N)`` float32 marginals; refused (ValueError)
@@ -736,6 +850,9 @@ def forward_backward(
     ptr_f, (code_f, p_f) = _stack([hmm.links(r, "dst") for r in used], ("code", "p"))
     ptr_b, (code_b, p_b) = _stack([hmm.links(r, "src") for r in used], ("code", "p"))
     qt = np.ascontiguousarray(hmm.Q.T)
+    par = _threads(threads, int(code_f.size // len(used))) > 1
+    fwd = _forward_parallel if par else _forward_serial
+    bwd = _backward_parallel if par else _backward_serial
 
     K = max(1, math.isqrt(T + 1) + (0 if math.isqrt(T + 1) ** 2 == T + 1 else 1))
     n_ck = T // K + 1
@@ -744,7 +861,7 @@ def forward_backward(
     buf = np.empty((2, n), dtype=np.float64)
     buf[0] = pi
     scales = np.empty(T, dtype=np.float64)
-    dead = _forward_pass(buf, obs, blk, ptr_f, code_f, p_f, qt, K, store, scales)
+    dead = fwd(buf, obs, blk, ptr_f, code_f, p_f, qt, K, store, scales)
     if dead >= 0:
         raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
     alpha_T = buf[T % 2].copy()
@@ -767,11 +884,10 @@ def forward_backward(
             buf2 = np.empty((2, n), dtype=np.float64)
             buf2[0] = store[k]
             sc = np.empty(m - 1, dtype=np.float64)
-            _forward_pass(buf2, obs[s : e - 1], blk[s : e - 1], ptr_f, code_f, p_f, qt, 1,
-                          alphas, sc)
+            fwd(buf2, obs[s : e - 1], blk[s : e - 1], ptr_f, code_f, p_f, qt, 1, alphas, sc)
         out = np.empty((m + 1, n), dtype=np.float64)
         out[m] = beta_next
-        _backward_block(out, alphas, obs[s:e], blk[s:e], ptr_b, code_b, p_b, qt, scales[s:e])
+        bwd(out, alphas, obs[s:e], blk[s:e], ptr_b, code_b, p_b, qt, scales[s:e])
         gam = _normalise_rows(alphas * out[:m])
         for i in range(m):
             summ.add(s + i, gam[i])
@@ -1038,6 +1154,7 @@ def localize(
     start_record: int | None = None,
     level: float = 0.9,
     max_offset_km: float | None = None,
+    threads: int | None = None,
 ) -> Track:
     """Localize a drifter from its compass log: Viterbi track plus posterior summaries.
 
@@ -1053,6 +1170,7 @@ def localize(
             ``log.start_time`` (time-varying chains) or 0.
         level: credible-region probability.
         max_offset_km: farthest a fix may lie from water (default 3 cell sizes).
+        threads: parallel parts for the kernels (default: automatic, see :func:`viterbi`).
 
     Raises:
         LogError: interval mismatch, fix on land or outside the grid, bad options.
@@ -1075,9 +1193,9 @@ def localize(
         raise ValueError(f"unknown end mode {end!r}; choose soft, hard or ignore")
     rec = record_for_time(chain, log.start_time) if start_record is None else int(start_record)
     obs = log.observations
-    vit = viterbi(hmm, obs, pi, end_log=end_log, start_record=rec)
+    vit = viterbi(hmm, obs, pi, end_log=end_log, start_record=rec, threads=threads)
     post = forward_backward(hmm, obs, pi, end_log=end_log, start_record=rec, path=vit.path,
-                            level=level)
+                            level=level, threads=threads)
     assert post.path_prob is not None
     regions = final_region = absorption = labels = None
     if groups is not None:

@@ -372,6 +372,49 @@ def test_time_varying_chain_uses_each_record() -> None:
     np.testing.assert_allclose(post.marginals[:, [0, 1, 4, 4]].diagonal(), 1.0)
 
 
+@pytest.mark.parametrize(("threads", "block_steps"), [(1, 1), (1, 5), (2, 1), (2, 3), (3, 8),
+                                                     (7, 4)])
+def test_blocked_schedule_matches_plain_sweeps(wcofs: tuple[Chain, Groups, CompassHMM],
+                                               threads: int, block_steps: int) -> None:
+    """Parts and blocks (trapezoids with overlaps, wavefronts) give the step-by-step result."""
+    chain, _, hmm = wcofs
+    assert hmm.predecessors(0).halo > 0
+    path, obs = simulate(chain, 850, 23, seed=11)
+    obs = obs.copy()
+    obs[::4] = (obs[::4] + 1) % 9  # some wrong readings
+    pi = start_distribution(chain.grid, float(chain.grid.lon[850]), float(chain.grid.lat[850]),
+                            "neighbourhood", ring=3)
+    ref = viterbi(hmm, obs, pi, threads=1, block_steps=1)
+    got = viterbi(hmm, obs, pi, threads=threads, block_steps=block_steps)
+    assert got.log_probability == ref.log_probability
+    np.testing.assert_array_equal(got.path, ref.path)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), threads=st.integers(2, 5), block_steps=st.integers(1, 6))
+def test_blocked_schedule_on_random_chains(seed: int, threads: int, block_steps: int) -> None:
+    chain = random_chain(seed, 3, 5, n_records=2, density=0.2)
+    hmm = CompassHMM(chain)
+    rng = np.random.default_rng(seed)
+    obs = rng.integers(0, 9, int(rng.integers(1, 15))).astype(np.int8)
+    pi = rng.random(chain.n)
+    ref = viterbi(hmm, obs, pi, threads=1, block_steps=1)
+    got = viterbi(hmm, obs, pi, threads=threads, block_steps=block_steps)
+    assert got.log_probability == ref.log_probability
+    post1 = forward_backward(hmm, obs, pi, threads=1, marginals=True)
+    post2 = forward_backward(hmm, obs, pi, threads=threads, marginals=True)
+    np.testing.assert_allclose(post2.marginals, post1.marginals, atol=1e-6)
+
+
+def test_impossible_step_found_inside_blocks() -> None:
+    hmm = CompassHMM(eastward_line(12), PERFECT)
+    obs = np.array([2] * 6 + [6] + [2] * 3, dtype=np.int8)  # dies at step 6
+    for threads, k in ((1, 4), (2, 3), (3, 8), (1, 1)):
+        with pytest.raises(ImpossibleLogError) as info:
+            viterbi(hmm, obs, np.eye(12)[0], threads=threads, block_steps=k)
+        assert info.value.step == 6
+
+
 def test_bad_inputs() -> None:
     hmm = CompassHMM(eastward_line())
     pi = np.eye(6)[0]
@@ -389,6 +432,10 @@ def test_bad_inputs() -> None:
         forward_backward(hmm, np.array([2, 2]), pi, marginals=True, max_dense=10)
     with pytest.raises(ValueError, match="another"):
         viterbi(hmm, np.array([2]), pi, emission=Emission(q=0.5))
+    with pytest.raises(ValueError, match="threads"):
+        viterbi(hmm, np.array([2]), pi, threads=0)
+    with pytest.raises(ValueError, match="block_steps"):
+        viterbi(hmm, np.array([2]), pi, block_steps=0)
 
 
 # ---------------------------------------------------------------------------------------------
