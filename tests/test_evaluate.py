@@ -64,8 +64,9 @@ def test_comparison_is_paired():
 def test_baselines_in_uniform_drift():
     chain = build_chain(uniform_drift(12, 30, u=0.2, cell_m=1000.0), dt=5000.0, littoral=0)
     f = GridField.from_chain(chain)
-    d = simulate_rk4(f, int(chain.grid.id_map[6, 2]), 10, 5000.0, np.random.default_rng(0),
-                     diffusivity=0.0, compass=PERFECT_COMPASS)
+    d = simulate_rk4(
+        f, int(chain.grid.id_map[6, 2]), 10, 5000.0, np.random.default_rng(0), diffusivity=0.0, compass=PERFECT_COMPASS
+    )
     log = d.to_log(end=True)
     dr = dead_reckoning(f, log, dt=5000.0)
     np.testing.assert_allclose(dr.x, d.x, atol=1e-6)  # same field, no diffusion: exact
@@ -74,15 +75,15 @@ def test_baselines_in_uniform_drift():
     np.testing.assert_allclose(np.diff(line.x), np.diff(line.x)[0])
     with pytest.raises(ValueError):
         straight_line(f, d.to_log())
-    pf = particle_filter(chain, log, np.random.default_rng(1), field=f, n_particles=300,
-                         emission=Emission(q=0.9))
+    pf = particle_filter(chain, log, np.random.default_rng(1), field=f, n_particles=300, emission=Emission(q=0.9))
     assert pf.ess is not None and pf.ess.shape == (11,)
     # 10 km of drift on 1 km cells: the filter stays within about a cell (lagging particles read
     # "idle" and are dropped, so it tends to run slightly ahead)
     assert track_errors(d.lon, d.lat, pf.lon, pf.lat).final_km < 1.5
     # a deterministic chain has no spread; a spreading one has a positive diffusivity
-    assert chain_diffusivity(build_chain(uniform_drift(12, 30), dt=5000.0, r=1.0,
-                                         rule="image", littoral=0)) == pytest.approx(0.0)
+    assert chain_diffusivity(
+        build_chain(uniform_drift(12, 30), dt=5000.0, r=1.0, rule="image", littoral=0)
+    ) == pytest.approx(0.0)
     assert chain_diffusivity(chain) > 0
 
 
@@ -94,11 +95,9 @@ def test_hmm_beats_dead_reckoning_in_a_favourable_setting():
     support. (Moves the chain cannot make, e.g. westward ones here, the HMM can only explain as
     compass errors; see docs/evaluation.md.)"""
     ny, nx = 30, 30
-    chain = build_chain(uniform_drift(ny, nx, u=0.2, v=0.0, cell_m=1000.0), dt=5000.0,
-                        littoral=0)
+    chain = build_chain(uniform_drift(ny, nx, u=0.2, v=0.0, cell_m=1000.0), dt=5000.0, littoral=0)
     model_f = GridField.from_chain(chain)
-    truth_f = model_f.with_velocity(np.zeros_like(model_f.u), np.full_like(model_f.v, 0.2),
-                                    name="northward ocean")
+    truth_f = model_f.with_velocity(np.zeros_like(model_f.u), np.full_like(model_f.v, 0.2), name="northward ocean")
     hmm = CompassHMM(chain)
     g = chain.grid
     hmm_err, dr_err, exact_err = [], [], []
@@ -113,8 +112,9 @@ def test_hmm_beats_dead_reckoning_in_a_favourable_setting():
         dr = dead_reckoning(model_f, log, dt=5000.0)
         dr_err.append(track_errors(d.lon, d.lat, dr.lon, dr.lat).final_km)
         # the pure northward drift read by a perfect compass: the HMM follows it cell by cell
-        d = simulate_rk4(truth_f, start, 15, 5000.0, np.random.default_rng(run), diffusivity=0.0,
-                         compass=PERFECT_COMPASS)
+        d = simulate_rk4(
+            truth_f, start, 15, 5000.0, np.random.default_rng(run), diffusivity=0.0, compass=PERFECT_COMPASS
+        )
         path = viterbi(hmm, d.readings, pi).path
         exact_err.append(track_errors(d.lon, d.lat, g.lon[path], g.lat[path]).final_km)
     hmm_err, dr_err = np.array(hmm_err), np.array(dr_err)
@@ -140,8 +140,19 @@ def _parser():
 
 
 def test_cli_evaluate_writes_a_reproducible_report(tiny_model, tmp_path, capsys):
-    base = ["evaluate", "--model", str(tiny_model.path), "--runs", "2", "--steps", "4,8",
-            "--quick", "--no-progress", "--particles", "50"]
+    base = [
+        "evaluate",
+        "--model",
+        str(tiny_model.path),
+        "--runs",
+        "2",
+        "--steps",
+        "4,8",
+        "--quick",
+        "--no-progress",
+        "--particles",
+        "50",
+    ]
     args = _parser().parse_args([*base, "--report", str(tmp_path / "a")])
     assert args.func(args) == 0
     out = capsys.readouterr().out
@@ -170,17 +181,27 @@ def test_cli_evaluate_writes_a_reproducible_report(tiny_model, tmp_path, capsys)
 
 
 def test_run_evaluation_api(tiny_model):
-    rep = run_evaluation(tiny_model, runs=3, steps=(5,), truth="chain,rk4-perturbed",
-                         progress=False, experiments=("length",), particles=40)
+    rep = run_evaluation(
+        tiny_model,
+        runs=3,
+        steps=(5,),
+        truth="chain,rk4-perturbed",
+        progress=False,
+        experiments=("length",),
+        particles=40,
+    )
     assert rep.settings() == ["chain", "rk4-perturbed"]
     assert rep.configs("length") == ["5"]
     v = rep.errors("chain", "length", "5", "hmm", "final_km")
     assert v.shape == (3,) and np.all(v >= 0)
     # per-run seeds do not depend on what else is evaluated
-    solo = run_evaluation(tiny_model, runs=3, steps=(5,), truth="rk4-perturbed",
-                          progress=False, experiments=("length",), particles=40)
-    np.testing.assert_array_equal(solo.errors("rk4-perturbed", "length", "5", "hmm", "summed_km"),
-                                  rep.errors("rk4-perturbed", "length", "5", "hmm", "summed_km"))
+    solo = run_evaluation(
+        tiny_model, runs=3, steps=(5,), truth="rk4-perturbed", progress=False, experiments=("length",), particles=40
+    )
+    np.testing.assert_array_equal(
+        solo.errors("rk4-perturbed", "length", "5", "hmm", "summed_km"),
+        rep.errors("rk4-perturbed", "length", "5", "hmm", "summed_km"),
+    )
     with pytest.raises(ValueError, match="truth_layer"):
         run_evaluation(tiny_model, runs=1, steps=(3,), truth="rk4-layer", progress=False)
     with pytest.raises(ValueError, match="unknown truth"):

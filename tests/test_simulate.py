@@ -59,8 +59,7 @@ def test_rk4_uniform_drift_goes_dt_times_speed(drift_chain):
     f = GridField.from_chain(drift_chain)
     g = drift_chain.grid
     c = int(g.id_map[6, 2])
-    d = simulate_rk4(f, c, 10, 5000.0, np.random.default_rng(0), diffusivity=0.0,
-                     compass=PERFECT_COMPASS)
+    d = simulate_rk4(f, c, 10, 5000.0, np.random.default_rng(0), diffusivity=0.0, compass=PERFECT_COMPASS)
     np.testing.assert_allclose(d.x - d.x[0], 0.2 * 5000.0 * np.arange(11), atol=1e-6)
     np.testing.assert_allclose(d.y, d.y[0], atol=1e-6)
     # great-circle distance agrees with the local plane to well under 1 %
@@ -75,16 +74,23 @@ def test_rk4_on_a_rotated_grid_moves_east():
     eastward current still moves the drifter due east by dt * speed."""
     ny, nx, cell = 20, 20, 1000.0
     ang = np.deg2rad(30.0)
-    ii, jj = np.meshgrid(np.arange(ny, dtype=np.float64), np.arange(nx, dtype=np.float64),
-                         indexing="ij")
+    ii, jj = np.meshgrid(np.arange(ny, dtype=np.float64), np.arange(nx, dtype=np.float64), indexing="ij")
     gx = cell * (np.cos(ang) * jj - np.sin(ang) * ii)
     gy = cell * (np.sin(ang) * jj + np.cos(ang) * ii)
     proj = LocalProjection(-124.0, 44.0)
     lon, lat = proj.inverse(gx, gy)
     idx = np.arange(ny * nx, dtype=np.int64)
-    grid = CellGrid(shape=(ny, nx), index=idx, lon=lon.ravel(), lat=lat.ravel(), x=gx.ravel(),
-                    y=gy.ravel(), dx=np.full(idx.size, cell), dy=np.full(idx.size, cell),
-                    projection=proj)
+    grid = CellGrid(
+        shape=(ny, nx),
+        index=idx,
+        lon=lon.ravel(),
+        lat=lat.ravel(),
+        x=gx.ravel(),
+        y=gy.ravel(),
+        dx=np.full(idx.size, cell),
+        dy=np.full(idx.size, cell),
+        projection=proj,
+    )
     f = GridField.build(grid, gx, gy, np.full((1, ny, nx), 0.1), np.zeros((1, ny, nx)))
     e, x = advect(f, [5.0], [5.0], steps=4, dt=3600.0, substep_s=900.0)
     px, py = f.to_metres(e[:, 0], x[:, 0])
@@ -98,8 +104,9 @@ def test_rk4_on_a_rotated_grid_moves_east():
 
 def test_noise_free_readings_are_the_cell_moves(sinks_chain):
     f = GridField.from_chain(sinks_chain)
-    d = simulate_rk4(f, 120, 40, sinks_chain.dt, np.random.default_rng(1), diffusivity=30.0,
-                     compass=PERFECT_COMPASS, jitter=True)
+    d = simulate_rk4(
+        f, 120, 40, sinks_chain.dt, np.random.default_rng(1), diffusivity=30.0, compass=PERFECT_COMPASS, jitter=True
+    )
     expect = move_direction(sinks_chain.grid, d.cells[:-1], d.cells[1:])
     np.testing.assert_array_equal(d.readings, expect)
     np.testing.assert_array_equal(d.moves, expect)
@@ -108,8 +115,7 @@ def test_noise_free_readings_are_the_cell_moves(sinks_chain):
     # true cells are where the positions are
     np.testing.assert_array_equal(d.cells, sinks_chain.grid.nearest(d.x, d.y))
     c = simulate_chain(sinks_chain, 120, 40, np.random.default_rng(1), emission=PERFECT_COMPASS)
-    np.testing.assert_array_equal(c.readings,
-                                  move_direction(sinks_chain.grid, c.cells[:-1], c.cells[1:]))
+    np.testing.assert_array_equal(c.readings, move_direction(sinks_chain.grid, c.cells[:-1], c.cells[1:]))
 
 
 def test_compass_noise_follows_the_emission_matrix():
@@ -118,8 +124,7 @@ def test_compass_noise_follows_the_emission_matrix():
     r = noisy_readings(moves, em, np.random.default_rng(0))
     freq = np.bincount(r, minlength=9) / r.size
     np.testing.assert_allclose(freq, em.matrix()[2], atol=0.01)
-    assert np.array_equal(noisy_readings(moves[:50], PERFECT_COMPASS, np.random.default_rng(0)),
-                          moves[:50])
+    assert np.array_equal(noisy_readings(moves[:50], PERFECT_COMPASS, np.random.default_rng(0)), moves[:50])
 
 
 @pytest.mark.parametrize("boundary", ["stop", "reflect"])
@@ -132,8 +137,7 @@ def test_drifter_stays_in_water_at_walls(boundary):
     chain = build_chain(layer, dt=3600.0, littoral=0)
     f = GridField.from_chain(chain)
     rng = np.random.default_rng(0)
-    d = simulate_rk4(f, int(chain.grid.id_map[5, 3]), 30, 3600.0, rng, diffusivity=5.0,
-                     boundary=boundary)
+    d = simulate_rk4(f, int(chain.grid.id_map[5, 3]), 30, 3600.0, rng, diffusivity=5.0, boundary=boundary)
     assert np.all(d.cells >= 0)
     assert np.all(f.inside(*f.from_lonlat(d.lon, d.lat)))
     assert chain.grid.ix[d.cells[-1]] >= 13  # at the coast (a reflection may step back)
@@ -150,10 +154,28 @@ def test_numba_and_numpy_engines_agree(sinks_chain):
     c = np.arange(0, g.n, 5)
     e0, x0 = g.iy[c].astype(np.float64), g.ix[c].astype(np.float64)
     for boundary in ("stop", "reflect"):
-        a = advect(f, e0, x0, steps=6, dt=6000.0, diffusivity=40.0,
-                   rng=np.random.default_rng(5), boundary=boundary, engine="numba")
-        b = advect(f, e0, x0, steps=6, dt=6000.0, diffusivity=40.0,
-                   rng=np.random.default_rng(5), boundary=boundary, engine="numpy")
+        a = advect(
+            f,
+            e0,
+            x0,
+            steps=6,
+            dt=6000.0,
+            diffusivity=40.0,
+            rng=np.random.default_rng(5),
+            boundary=boundary,
+            engine="numba",
+        )
+        b = advect(
+            f,
+            e0,
+            x0,
+            steps=6,
+            dt=6000.0,
+            diffusivity=40.0,
+            rng=np.random.default_rng(5),
+            boundary=boundary,
+            engine="numpy",
+        )
         np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-12)
         np.testing.assert_allclose(a[1], b[1], rtol=0, atol=1e-12)
 
@@ -178,14 +200,13 @@ def test_time_varying_chain_uses_the_next_record():
     ny, nx = 12, 12
     u = np.stack([np.full((ny, nx), 0.2), np.zeros((ny, nx))])
     v = np.stack([np.zeros((ny, nx)), np.full((ny, nx), 0.2)])
-    chain = build_chain(regular_layer(u, v, 1000.0), dt=5000.0, r=1.0, rule="image", littoral=0,
-                        time_varying=True)
-    d = simulate_chain(chain, int(chain.grid.id_map[2, 2]), 4, np.random.default_rng(0),
-                       emission=PERFECT_COMPASS)
+    chain = build_chain(regular_layer(u, v, 1000.0), dt=5000.0, r=1.0, rule="image", littoral=0, time_varying=True)
+    d = simulate_chain(chain, int(chain.grid.id_map[2, 2]), 4, np.random.default_rng(0), emission=PERFECT_COMPASS)
     assert d.readings.tolist() == [2, 0, 0, 0]
     f = GridField.from_chain(chain)
-    r = simulate_rk4(f, int(chain.grid.id_map[2, 2]), 3, 5000.0, np.random.default_rng(0),
-                     diffusivity=0.0, compass=PERFECT_COMPASS)
+    r = simulate_rk4(
+        f, int(chain.grid.id_map[2, 2]), 3, 5000.0, np.random.default_rng(0), diffusivity=0.0, compass=PERFECT_COMPASS
+    )
     assert r.readings.tolist() == [2, 0, 0]
 
 
@@ -195,7 +216,6 @@ def test_to_log_carries_the_true_fixes(sinks_chain):
     log = d.to_log("sim-1", end=True)
     assert log.n_steps == 12 and log.interval_s == sinks_chain.dt
     assert (log.start.lon, log.start.lat) == pytest.approx((d.lon[0], d.lat[0]))
-    assert log.end is not None and (log.end.lon, log.end.lat) == pytest.approx((d.lon[-1],
-                                                                                d.lat[-1]))
+    assert log.end is not None and (log.end.lon, log.end.lat) == pytest.approx((d.lon[-1], d.lat[-1]))
     np.testing.assert_array_equal(log.observations, d.readings)
     assert d.to_log().end is None
