@@ -26,29 +26,20 @@ import argparse
 import asyncio
 import json
 import os
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 
 import httpx
 import numpy as np
 
+from service.localserver import running_service, scratch_database
+
 START = datetime(2024, 10, 17, 6, 0, tzinfo=UTC)
 DRIFTERS = 50
 STEPS = 100
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def make_bodies(model_dir: Path, n: int, seed: int = 0) -> list[tuple[str, bytes]]:
@@ -68,25 +59,6 @@ def make_bodies(model_dir: Path, n: int, seed: int = 0) -> list[tuple[str, bytes
     return out
 
 
-@contextmanager
-def database(kind: str, pg_url: str, tmp: Path) -> Iterator[str]:
-    if kind == "sqlite":
-        yield f"sqlite:///{tmp / 'bench.db'}"
-        return
-    from sqlalchemy import create_engine, make_url, text
-
-    name = f"driftloc_bench_{uuid.uuid4().hex[:10]}"
-    admin = create_engine(pg_url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(text(f'CREATE DATABASE "{name}"'))
-    try:
-        yield make_url(pg_url).set(database=name).render_as_string(hide_password=False)
-    finally:
-        with admin.connect() as conn:
-            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
-
-
 def prepare(url: str, model_dir: Path) -> None:
     """Migrate the database and register the model (what ``driftloc-service migrate`` and
     ``driftloc-service register`` do)."""
@@ -101,39 +73,6 @@ def prepare(url: str, model_dir: Path) -> None:
             ModelRegistry(model_dir.parent, ModelCache(1)).register(session, str(model_dir))
     finally:
         engine.dispose()
-
-
-@contextmanager
-def server(env: dict[str, str], workers: int, timeout_s: float = 90.0) -> Iterator[str]:
-    """A ``driftloc-service serve`` subprocess; yields its base URL once /readyz answers 200."""
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-         str(port), "--workers", str(workers), "--no-access-log", "--log-level", "warning"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )
-    try:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"server exited: {proc.stderr.read().decode()[-2000:]}")
-            try:
-                if httpx.get(f"{base}/readyz", timeout=2.0).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("server not ready in time")
-            time.sleep(0.2)
-        yield base
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 async def load(base: str, bodies: list[tuple[str, bytes]], clients: int,
@@ -182,12 +121,13 @@ async def load(base: str, bodies: list[tuple[str, bytes]], clients: int,
 
 def run_one(kind: str, args: argparse.Namespace, model_dir: Path,
             warm: list[tuple[str, bytes]], timed: list[tuple[str, bytes]]) -> dict[str, float]:
+    server_url = args.pg_url if kind == "postgresql" else None
     with tempfile.TemporaryDirectory(prefix=f"driftloc-bench-{kind}-") as tmp, \
-            database(kind, args.pg_url, Path(tmp)) as url:
+            scratch_database(server_url, Path(tmp)) as url:
         prepare(url, model_dir)
         env = {**os.environ, "DRIFTLOC_DATABASE_URL": url,
                "DRIFTLOC_MODEL_DIR": str(model_dir.parent), "DRIFTLOC_BOOTSTRAP_SAMPLE": "false"}
-        with server(env, args.workers) as base:
+        with running_service(env, workers=args.workers) as base:
             # not counted: connection set-up and each worker's first requests
             asyncio.run(load(base, warm, args.clients, 30.0))
             result = asyncio.run(load(base, timed, args.clients, args.cap))

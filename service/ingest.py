@@ -194,15 +194,14 @@ def claim(session: Session, row: Log, lease_s: float) -> str | None:
     """Take the lease of a ``received`` log nobody holds (or whose holder died) or of an
     ``unmatched`` log; the new token, or ``None`` if another request holds it."""
     token = uuid.uuid4().hex
-    now = utcnow()
     res = session.execute(
         update(Log)
         .where(
             Log.id == row.id,
             Log.status.in_([LogStatus.received, LogStatus.unmatched]),
-            or_(Log.lease_until.is_(None), Log.lease_until < now),
+            or_(Log.lease_until.is_(None), Log.lease_until < utcnow()),
         )
-        .values(lease_token=token, lease_until=now + timedelta(seconds=lease_s)),
+        .values(lease_token=token, lease_until=_lease_until(lease_s)),
         execution_options={"synchronize_session": False},
     )
     session.commit()
@@ -225,7 +224,6 @@ def process_log(
     session: Session, registry: ModelRegistry, row: Log, compass_log: CompassLog, token: str
 ) -> LogOut:
     """Match, localize and store the result of a stored log whose lease ``token`` we hold."""
-    url = log_path(row.drifter_id, row.log_id)
     record: ModelRecord | None = None
     try:
         record = registry.pick(
@@ -234,18 +232,12 @@ def process_log(
         )
         session.commit()
         loaded = registry.load(record)
-        track = _localize(loaded, compass_log)
+        return _store_track(session, row, token, record, loaded, _localize(loaded, compass_log))
     except (NoMatchingModel, LogRejected) as exc:
         session.rollback()
-        exc.extensions["log_url"] = url
+        exc.extensions["log_url"] = log_path(row.drifter_id, row.log_id)
         _store_problem(session, row, token, exc, record)
         raise
-    except BaseException:
-        session.rollback()
-        _release(session, row, token)
-        raise
-    try:
-        return _store_track(session, row, token, record, loaded, track)
     except BaseException:
         session.rollback()
         _release(session, row, token)
@@ -284,10 +276,12 @@ def _store_problem(
     session: Session, row: Log, token: str, exc: ServiceError, record: ModelRecord | None
 ) -> None:
     problem, _ = problem_for(exc)
-    status = LogStatus.unmatched if isinstance(exc, NoMatchingModel) else LogStatus.failed
-    _flip(session, row, token, status=status, problem=problem.model_dump(mode="json",
-          exclude_none=True), model_id=record.id if record is not None else None,
-          log_probability=None)
+    _flip(
+        session, row, token,
+        status=LogStatus.unmatched if isinstance(exc, NoMatchingModel) else LogStatus.failed,
+        problem=problem.model_dump(mode="json", exclude_none=True),
+        model_id=record.id if record is not None else None, log_probability=None,
+    )
     session.commit()
 
 

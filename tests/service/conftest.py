@@ -4,8 +4,10 @@ talking to it in process (ASGI)."""
 
 from __future__ import annotations
 
+import os
 import uuid
 from collections.abc import AsyncIterator, Callable, Iterator
+from contextlib import AbstractContextManager
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -20,13 +22,21 @@ from driftloc.model import Model, load_model
 from driftloc.simulate import simulate_chain
 from service.app import create_app
 from service.db import make_engine
+from service.localserver import scratch_database
 from service.migrate import upgrade
 from service.sample import register_sample
 from service.settings import Settings
-from tests.service.dbs import fresh_database
 
+#: selects PostgreSQL (a server URL; each run creates and drops its own database)
+TEST_URL_ENV = "DRIFTLOC_TEST_DATABASE_URL"
 #: a start time inside the sample model's valid window (2024-10-17T01:00Z .. +24 h)
 SAMPLE_START = datetime(2024, 10, 17, 6, 0, tzinfo=UTC)
+
+
+@pytest.fixture
+def new_database(tmp_path: Path) -> Callable[[], AbstractContextManager[str]]:
+    """``with new_database() as url``: an empty database of the selected backend."""
+    return lambda: scratch_database(os.environ.get(TEST_URL_ENV), tmp_path)
 
 
 @pytest.fixture(scope="session")
@@ -41,7 +51,7 @@ def service_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def database_url(service_dir: Path) -> Iterator[str]:
-    with fresh_database(service_dir) as url:
+    with scratch_database(os.environ.get(TEST_URL_ENV), service_dir) as url:
         engine = make_engine(url, pool_size=1)
         upgrade(engine)
         engine.dispose()
@@ -100,7 +110,3 @@ def make_log(sample_model: Model) -> Callable[..., CompassLog]:
         return CompassLog.model_validate({**log.model_dump(), **overrides})
 
     return _make
-
-
-def body(log: CompassLog) -> dict[str, Any]:
-    return log.model_dump(mode="json")

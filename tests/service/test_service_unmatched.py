@@ -10,7 +10,6 @@ import pytest
 from driftloc.build import build_model
 from driftloc.sample import SAMPLE_DT_S, sample_path
 from service.models import ModelRecord, ModelStatus
-from tests.service.conftest import body
 
 pytestmark = pytest.mark.anyio
 
@@ -28,7 +27,7 @@ async def test_no_matching_model_is_422_and_stored_unmatched(client, drifter_id,
                                                             change, missing):
     log = make_log(50, steps=10, **change)
     url = f"/drifters/{drifter_id}/logs"
-    r = await client.post(url, json=body(log))
+    r = await client.post(url, json=log.model_dump(mode="json"))
     assert r.status_code == 422
     assert r.headers["content-type"] == "application/problem+json"
     problem = r.json()
@@ -44,7 +43,7 @@ async def test_no_matching_model_is_422_and_stored_unmatched(client, drifter_id,
     assert stored["track_url"] is None and stored["last"] is None
     assert (await client.get(f"{url}/{log.log_id}/track")).json()["geometry"] is None
 
-    again = await client.post(url, json=body(log))
+    again = await client.post(url, json=log.model_dump(mode="json"))
     assert again.status_code == 422 and again.json()["missing"] == missing
 
 
@@ -52,7 +51,7 @@ async def test_unmatched_log_is_localized_once_a_model_covers_it(app, client, dr
                                                                 service_dir):
     log = make_log(51, steps=10, start_time=datetime(2025, 3, 1, tzinfo=UTC))
     url = f"/drifters/{drifter_id}/logs"
-    assert (await client.post(url, json=body(log))).json()["missing"] == ["date"]
+    assert (await client.post(url, json=log.model_dump(mode="json"))).json()["missing"] == ["date"]
 
     # the same currents, declared valid for two years: covers the log's date
     long_lived = build_model(sample_path(), out=service_dir / "models" / "wcofs-2y",
@@ -60,7 +59,7 @@ async def test_unmatched_log_is_localized_once_a_model_covers_it(app, client, dr
     r = await client.post("/models", json={"path": str(long_lived.path)})
     assert r.status_code == 201, r.text
     try:
-        r = await client.post(url, json=body(log))
+        r = await client.post(url, json=log.model_dump(mode="json"))
         assert r.status_code == 201, r.text
         assert r.json()["model_id"] == long_lived.meta.model_id
         assert (await client.get(f"{url}/{log.log_id}")).json()["status"] == "done"
@@ -81,14 +80,14 @@ async def test_log_the_model_rejects_is_422_and_stored_failed(client, drifter_id
                                                              change, words):
     log = make_log(52, steps=10, **change)
     url = f"/drifters/{drifter_id}/logs"
-    r = await client.post(url, json=body(log))
+    r = await client.post(url, json=log.model_dump(mode="json"))
     assert r.status_code == 422, r.text
     problem = r.json()
     assert problem["type"].endswith("log-rejected")
     assert words in problem["detail"]
     stored = (await client.get(problem["log_url"])).json()
     assert stored["status"] == "failed" and stored["problem"]["detail"] == problem["detail"]
-    again = await client.post(url, json=body(log))
+    again = await client.post(url, json=log.model_dump(mode="json"))
     assert again.status_code == 422 and again.json()["detail"] == problem["detail"]
 
 
@@ -101,7 +100,7 @@ async def test_reprocess_log_localizes_a_stored_unmatched_log(app, client, drift
 
     log = make_log(53, steps=8, start_time=datetime(2025, 6, 1, tzinfo=UTC))
     url = f"/drifters/{drifter_id}/logs"
-    assert (await client.post(url, json=body(log))).status_code == 422
+    assert (await client.post(url, json=log.model_dump(mode="json"))).status_code == 422
     services = app.state.services
     later = build_model(sample_path(), out=service_dir / "models" / "wcofs-2y-b",
                         dt=SAMPLE_DT_S, validity_s=2 * 365 * 86400.0)

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from driftloc.hmm import localize
-from tests.service.conftest import body
 
 pytestmark = pytest.mark.anyio
 
@@ -24,7 +23,7 @@ def iso(t: np.datetime64) -> str:
 async def test_posted_log_gives_the_track_localize_gives(client, drifter_id, make_log,
                                                          sample_model):
     log = make_log(1)
-    r = await client.post(f"/drifters/{drifter_id}/logs", json=body(log))
+    r = await client.post(f"/drifters/{drifter_id}/logs", json=log.model_dump(mode="json"))
     assert r.status_code == 201, r.text
     summary = r.json()
     assert r.headers["location"] == summary["url"] == f"/drifters/{drifter_id}/logs/{log.log_id}"
@@ -71,7 +70,7 @@ async def test_stitched_track_spans_logs_in_time_order_and_filters(client, drift
     first = make_log(2, steps=20)
     second = make_log(3, steps=20, start_time=first.start_time + timedelta(hours=2))
     for log in (second, first):  # arrival order does not matter
-        r = await client.post(f"/drifters/{drifter_id}/logs", json=body(log))
+        r = await client.post(f"/drifters/{drifter_id}/logs", json=log.model_dump(mode="json"))
         assert r.status_code == 201, r.text
     r = await client.get(f"/drifters/{drifter_id}/track")
     props = r.json()["properties"]
@@ -102,7 +101,7 @@ async def test_stitched_track_spans_logs_in_time_order_and_filters(client, drift
 
 async def test_stored_log_keeps_the_upload_verbatim(client, drifter_id, make_log):
     log = make_log(4, steps=5)
-    doc = body(log)
+    doc = log.model_dump(mode="json")
     doc["compass"] = "  ".join(doc["compass"]).lower()  # the whitespace-string form
     raw = json.dumps(doc, indent=3)
     r = await client.post(f"/drifters/{drifter_id}/logs", content=raw,
@@ -122,7 +121,7 @@ async def test_fleet_and_log_lists_paginate_with_link_headers(client, drifter_id
     logs = [make_log(10 + k, steps=3, start_time=make_log(0).start_time + timedelta(hours=k))
             for k in range(5)]
     for log in logs:
-        r = await client.post(f"/drifters/{drifter_id}/logs", json=body(log))
+        r = await client.post(f"/drifters/{drifter_id}/logs", json=log.model_dump(mode="json"))
         assert r.status_code == 201
     seen: list[str] = []
     url: str | None = f"/drifters/{drifter_id}/logs?limit=2"

@@ -8,7 +8,6 @@ import pytest
 from sqlalchemy import func, select
 
 from service.models import Drifter
-from tests.service.conftest import body
 
 pytestmark = pytest.mark.anyio
 
@@ -30,7 +29,7 @@ def drifter_exists(app, drifter_id: str) -> bool:
 
 
 def valid(make_log) -> dict:
-    return body(make_log(60, steps=5))
+    return make_log(60, steps=5).model_dump(mode="json")
 
 
 @pytest.mark.parametrize(

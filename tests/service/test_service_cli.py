@@ -4,10 +4,6 @@ sample model, and accepts a log; ``migrate`` and ``openapi --check`` work."""
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import httpx
@@ -16,51 +12,24 @@ from sqlalchemy import inspect
 
 from service.cli import main
 from service.db import make_engine
-from tests.service.conftest import body
-from tests.service.dbs import fresh_database
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from service.localserver import running_service
 
 
 def test_first_serve_on_sqlite_bootstraps_and_accepts_a_log(tmp_path: Path, make_log):
-    port = _free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("DRIFTLOC_")}
     env.update(DRIFTLOC_DATABASE_URL=f"sqlite:///{tmp_path / 'fleet.db'}",
                DRIFTLOC_MODEL_DIR=str(tmp_path / "models"))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--log-level",
-         "warning"],
-        cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 90
-        while True:
-            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
-            try:
-                if httpx.get(f"{base}/readyz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline, "service not ready within 90 s"
-            time.sleep(0.25)
+    with running_service(env, cwd=tmp_path) as base:
         log = make_log(80, steps=10)
-        r = httpx.post(f"{base}/drifters/first/logs", json=body(log), timeout=30)
+        r = httpx.post(f"{base}/drifters/first/logs", json=log.model_dump(mode="json"), timeout=30)
         assert r.status_code == 201, r.text
         r = httpx.get(f"{base}{r.json()['track_url']}", timeout=30)
         assert len(r.json()["geometry"]["coordinates"]) == 11
-        assert (tmp_path / "models").is_dir() and any((tmp_path / "models").iterdir())
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+    assert any((tmp_path / "models").iterdir())  # the sample model was built there
 
 
-def test_migrate_command_creates_the_schema(tmp_path: Path, monkeypatch):
-    with fresh_database(tmp_path) as url:
+def test_migrate_command_creates_the_schema(new_database, monkeypatch):
+    with new_database() as url:
         monkeypatch.setenv("DRIFTLOC_DATABASE_URL", url)
         from service.settings import get_settings
 

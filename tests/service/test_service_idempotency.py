@@ -7,7 +7,6 @@ import pytest
 from sqlalchemy import func, select
 
 from service.models import Log, TrackPoint
-from tests.service.conftest import body
 
 pytestmark = pytest.mark.anyio
 
@@ -26,10 +25,10 @@ def stored(app, drifter_id: str) -> tuple[int, int]:
 async def test_same_log_again_returns_the_stored_result(app, client, drifter_id, make_log):
     log = make_log(20, steps=30)
     url = f"/drifters/{drifter_id}/logs"
-    first = await client.post(url, json=body(log))
+    first = await client.post(url, json=log.model_dump(mode="json"))
     assert first.status_code == 201
     assert "idempotent-replayed" not in first.headers
-    again = await client.post(url, json=body(log))
+    again = await client.post(url, json=log.model_dump(mode="json"))
     assert again.status_code == 201
     assert again.headers["idempotent-replayed"] == "true"
     assert again.json() == first.json()
@@ -39,8 +38,8 @@ async def test_same_log_again_returns_the_stored_result(app, client, drifter_id,
 async def test_same_log_id_with_other_content_is_a_conflict(app, client, drifter_id, make_log):
     log = make_log(21, steps=30)
     url = f"/drifters/{drifter_id}/logs"
-    assert (await client.post(url, json=body(log))).status_code == 201
-    changed = body(log)
+    assert (await client.post(url, json=log.model_dump(mode="json"))).status_code == 201
+    changed = log.model_dump(mode="json")
     changed["compass"] = changed["compass"][:-1]
     r = await client.post(url, json=changed)
     assert r.status_code == 409
@@ -54,7 +53,7 @@ async def test_same_log_id_with_other_content_is_a_conflict(app, client, drifter
 async def test_same_log_under_another_drifter_is_another_log(app, client, drifter_id, make_log):
     log = make_log(22, steps=10)
     for d in (drifter_id, drifter_id + "-b"):
-        assert (await client.post(f"/drifters/{d}/logs", json=body(log))).status_code == 201
+        assert (await client.post(f"/drifters/{d}/logs", json=log.model_dump(mode="json"))).status_code == 201
     assert stored(app, drifter_id) == (1, 11)
     assert stored(app, drifter_id + "-b") == (1, 11)
 
@@ -65,7 +64,7 @@ async def test_concurrent_duplicates_are_stored_once(app, client, drifter_id, ma
     responses = []
 
     async def post() -> None:
-        responses.append(await client.post(url, json=body(log)))
+        responses.append(await client.post(url, json=log.model_dump(mode="json")))
 
     async with anyio.create_task_group() as tg:
         for _ in range(8):
@@ -81,7 +80,7 @@ async def test_concurrent_distinct_logs_are_all_stored(app, client, drifter_id, 
     results = {}
 
     async def post(log) -> None:
-        r = await client.post(f"/drifters/{drifter_id}/logs", json=body(log))
+        r = await client.post(f"/drifters/{drifter_id}/logs", json=log.model_dump(mode="json"))
         results[log.log_id] = r.status_code
 
     async with anyio.create_task_group() as tg:
@@ -105,7 +104,7 @@ def _stuck(app, drifter_id: str, log, lease_s: float) -> None:
 async def test_log_abandoned_by_a_dead_request_is_taken_over(app, client, drifter_id, make_log):
     log = make_log(40, steps=10)
     _stuck(app, drifter_id, log, lease_s=-1.0)  # lease already expired
-    r = await client.post(f"/drifters/{drifter_id}/logs", json=body(log))
+    r = await client.post(f"/drifters/{drifter_id}/logs", json=log.model_dump(mode="json"))
     assert r.status_code == 201, r.text
     assert r.json()["status"] == "done"
     assert stored(app, drifter_id) == (1, 11)

@@ -9,7 +9,6 @@ import pytest
 
 from service.app import create_app
 from service.registry import LoadedModel, ModelCache
-from tests.service.conftest import body
 
 pytestmark = pytest.mark.anyio
 
@@ -79,7 +78,7 @@ async def test_a_model_is_read_from_disk_once_per_process(settings, make_log, mo
     try:
         async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
             for seed in (70, 71, 72):
-                r = await c.post("/drifters/cache-check/logs", json=body(make_log(seed, steps=5)))
+                r = await c.post("/drifters/cache-check/logs", json=make_log(seed, steps=5).model_dump(mode="json"))
                 assert r.status_code == 201, r.text
             assert (await c.get("/readyz")).status_code == 200
     finally:
@@ -87,12 +86,11 @@ async def test_a_model_is_read_from_disk_once_per_process(settings, make_log, mo
     assert len(calls) == 1
 
 
-async def test_readiness_fails_without_a_loadable_model(settings, tmp_path):
+async def test_readiness_fails_without_a_loadable_model(settings, new_database):
     from service.db import make_engine
     from service.migrate import upgrade
-    from tests.service.dbs import fresh_database
 
-    with fresh_database(tmp_path) as url:
+    with new_database() as url:
         engine = make_engine(url, pool_size=1)
         upgrade(engine)
         engine.dispose()

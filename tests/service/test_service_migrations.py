@@ -11,7 +11,6 @@ from sqlalchemy import inspect
 from service.db import make_engine
 from service.migrate import alembic_config, upgrade
 from service.models import Base
-from tests.service.dbs import fresh_database
 
 
 def _diff(engine) -> list:
@@ -20,8 +19,8 @@ def _diff(engine) -> list:
         return compare_metadata(ctx, Base.metadata)
 
 
-def test_migrations_match_the_models_and_round_trip(tmp_path):
-    with fresh_database(tmp_path) as url:
+def test_migrations_match_the_models_and_round_trip(new_database):
+    with new_database() as url:
         engine = make_engine(url, pool_size=1)
         try:
             upgrade(engine)
