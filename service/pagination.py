@@ -12,9 +12,11 @@ from typing import Any
 
 from sqlalchemy import Select, tuple_
 from sqlalchemy.orm import InstrumentedAttribute, Session
-from starlette.datastructures import URL
+from starlette.requests import Request
+from starlette.responses import Response
 
 from service.errors import InvalidCursor
+from service.schemas import Page
 
 DEFAULT_LIMIT = 100
 MAX_LIMIT = 1000
@@ -78,9 +80,10 @@ class Keyset:
         return rows, self.encode([getattr(last, c.key) for c in self.columns])
 
 
-def next_url(url: URL, cursor: str | None) -> str | None:
-    return None if cursor is None else str(url.include_query_params(cursor=cursor))
-
-
-def link_header(next_link: str | None) -> dict[str, str]:
-    return {} if next_link is None else {"Link": f'<{next_link}>; rel="next"'}
+def page(request: Request, response: Response, items: Sequence[Any], cursor: str | None) -> Page:
+    """The page to answer with: ``next`` is this request's URL with the next cursor, also sent
+    as ``Link: <...>; rel="next"``."""
+    link = None if cursor is None else str(request.url.include_query_params(cursor=cursor))
+    if link is not None:
+        response.headers["Link"] = f'<{link}>; rel="next"'
+    return Page(items=list(items), next=link)

@@ -27,10 +27,13 @@ from service.errors import (
     NoMatchingModel,
 )
 from service.models import ModelRecord, ModelStatus
+from service.pagination import Keyset, parse_datetime, parse_str
 
 log = logging.getLogger(__name__)
 
 CacheKey = tuple[str, str]  # (model id, checksum)
+MODEL_ORDER = Keyset(columns=(ModelRecord.registered_at, ModelRecord.id),
+                     parsers=(parse_datetime, parse_str))
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,6 +173,12 @@ class ModelRegistry:
         return record, True
 
     # -- lookup -------------------------------------------------------------------------------
+
+    def list_page(
+        self, session: Session, *, limit: int, cursor: str | None
+    ) -> tuple[list[ModelRecord], str | None]:
+        """A page of registered models, oldest registration first, and the next cursor."""
+        return MODEL_ORDER.page(session, select(ModelRecord), limit=limit, cursor=cursor)
 
     def get(self, session: Session, model_id: str) -> ModelRecord:
         record = session.get(ModelRecord, model_id)

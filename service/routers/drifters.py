@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from service import fleet, tracks
 from service.deps import SessionDep, require
 from service.errors import problem_responses
-from service.pagination import link_header, next_url
+from service.pagination import page
 from service.routers.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, Since, Until, as_utc
 from service.schemas import DrifterOut, Page, TrackFeature
 
@@ -23,9 +23,7 @@ def list_drifters(
 ) -> Page[DrifterOut]:
     """The fleet with each drifter's last known position, region and time."""
     items, nxt = fleet.list_drifters(session, limit=limit, cursor=cursor)
-    link = next_url(request.url, nxt)
-    response.headers.update(link_header(link))
-    return Page[DrifterOut](items=items, next=link)
+    return page(request, response, items, nxt)
 
 
 @router.get(

@@ -17,7 +17,7 @@ from service import fleet, tracks
 from service.deps import Services, ServicesDep, SessionDep, require
 from service.errors import problem_responses
 from service.ingest import IngestResult, ingest_log
-from service.pagination import link_header, next_url
+from service.pagination import page
 from service.routers.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, LogIdPath
 from service.schemas import LogDetail, LogOut, Page, TrackFeature
 
@@ -101,9 +101,7 @@ def list_logs(
 ) -> Page[LogOut]:
     """The drifter's logs by start time, with status and result."""
     items, nxt = fleet.list_logs(session, drifter_id, limit=limit, cursor=cursor)
-    link = next_url(request.url, nxt)
-    response.headers.update(link_header(link))
-    return Page[LogOut](items=items, next=link)
+    return page(request, response, items, nxt)
 
 
 @router.get(

@@ -3,18 +3,14 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request, Response
-from sqlalchemy import select
 
 from service.deps import ServicesDep, SessionDep, require
 from service.errors import problem_responses
-from service.models import ModelRecord
-from service.pagination import Keyset, link_header, next_url, parse_datetime, parse_str
+from service.pagination import page
 from service.routers.params import DEFAULT_PAGE, Cursor, Limit, ModelIdPath
 from service.schemas import ModelDetail, ModelOut, Page, RegisterModel
 
 router = APIRouter(tags=["models"])
-MODEL_ORDER = Keyset(columns=(ModelRecord.registered_at, ModelRecord.id),
-                     parsers=(parse_datetime, parse_str))
 
 
 @router.get("/models", response_model=Page[ModelOut], responses=problem_responses(422),
@@ -24,13 +20,10 @@ def list_models(
     limit: Limit = DEFAULT_PAGE, cursor: Cursor = None,
 ) -> Page[ModelOut]:
     """Registered models, oldest registration first."""
-    rows, nxt = MODEL_ORDER.page(session, select(ModelRecord), limit=limit, cursor=cursor)
-    link = next_url(request.url, nxt)
-    response.headers.update(link_header(link))
     registry = services.registry
-    return Page[ModelOut](
-        items=[ModelOut.from_row(r, loaded=registry.is_loaded(r)) for r in rows], next=link
-    )
+    rows, nxt = registry.list_page(session, limit=limit, cursor=cursor)
+    return page(request, response, [ModelOut.from_row(r, loaded=registry.is_loaded(r))
+                                     for r in rows], nxt)
 
 
 @router.get("/models/{model_id}", response_model=ModelDetail,
