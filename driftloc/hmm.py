@@ -70,6 +70,7 @@ name ends in ``_km``; areas in ``_km2`` are km^2.
 from __future__ import annotations
 
 import math
+import types
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC
@@ -431,8 +432,22 @@ def _viterbi_blocks(buf, obs, blk, ptr, code, logp, logqt, back, halo, K, parts,
     return -1
 
 
-_viterbi_parallel = numba.njit(parallel=True, cache=True)(_viterbi_blocks)
-_viterbi_serial = numba.njit(cache=True)(_viterbi_blocks)
+def _compiled(py_func: Any, suffix: str, **options: Any) -> Any:
+    """``numba.njit(cache=True, **options)`` of a copy of ``py_func`` renamed with ``suffix``.
+
+    Serial and parallel builds of one Python function must not share numba's on-disk cache
+    entry (it is keyed by the function's qualified name and line, not by the options), or
+    whichever was compiled first is silently loaded for both.
+    """
+    f = types.FunctionType(py_func.__code__, py_func.__globals__, py_func.__name__ + suffix,
+                           py_func.__defaults__, py_func.__closure__)
+    f.__qualname__ = py_func.__qualname__ + suffix
+    f.__doc__ = py_func.__doc__
+    return numba.njit(cache=True, **options)(f)
+
+
+_viterbi_parallel = _compiled(_viterbi_blocks, "_parallel", parallel=True)
+_viterbi_serial = _compiled(_viterbi_blocks, "_serial")
 
 
 @numba.njit(cache=True)
@@ -502,10 +517,10 @@ def _backward_block(out, alphas, obs, blk, ptr, code, p, qt, scales):  # pragma:
                 cur[i] = 0.0
 
 
-_forward_parallel = numba.njit(parallel=True, cache=True)(_forward_pass)
-_forward_serial = numba.njit(cache=True)(_forward_pass)
-_backward_parallel = numba.njit(parallel=True, cache=True)(_backward_block)
-_backward_serial = numba.njit(cache=True)(_backward_block)
+_forward_parallel = _compiled(_forward_pass, "_parallel", parallel=True)
+_forward_serial = _compiled(_forward_pass, "_serial")
+_backward_parallel = _compiled(_backward_block, "_parallel", parallel=True)
+_backward_serial = _compiled(_backward_block, "_serial")
 
 #: below this many transition entries per step the serial kernels are used: a parallel region
 #: costs microseconds on an idle machine and a scheduler time slice when cores are contended
