@@ -1,0 +1,141 @@
+"""``driftloc demo``: the whole pipeline on the shipped WCOFS sample, end to end.
+
+1. build the model of the sample's surface layer (dt 12 h) and analyse it;
+2. simulate a drifter in continuous space (RK4 + diffusion) in a *perturbed* field, so the model
+   is tested on a track it did not generate (the forecast is never the real ocean);
+3. localize it from its compass log with the HMM (with and without the surfacing fix);
+4. compare with dead reckoning through the model's field; print errors in km; write the track
+   (GeoJSON) and PNG maps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from driftloc.baselines import dead_reckoning
+from driftloc.build import build_model
+from driftloc.evaluate import track_errors
+from driftloc.hmm import localize
+from driftloc.model import Model
+from driftloc.plot import plot_regions
+from driftloc.sample import SAMPLE_DEPTH_M, SAMPLE_DT_S, sample_path
+from driftloc.simulate import GridField, simulate_rk4
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def pick_start(model: Model, rng: np.random.Generator) -> int:
+    """An offshore start cell in the boundary region, away from the domain edge."""
+    g = model.chain.grid
+    interior = ~g.boundary & (model.groups.attractor < 0)
+    ny, nx = g.shape
+    margin = (g.iy > 5) & (g.iy < ny - 6) & (g.ix > 3) & (g.ix < nx - 8)
+    cand = np.flatnonzero(interior & margin)
+    if cand.size == 0:
+        cand = np.flatnonzero(interior) if interior.any() else np.arange(g.n)
+    return int(rng.choice(cand))
+
+
+def _line(lon: np.ndarray, lat: np.ndarray, name: str) -> dict[str, Any]:
+    return {
+        "type": "Feature",
+        "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]},
+        "properties": {"name": name},
+    }
+
+
+def run_demo(
+    out: str | Path = "demo-output",
+    steps: int = 40,
+    seed: int = 7,
+    perturbation: float = 0.05,
+) -> dict[str, Any]:
+    """Run the demo; returns the printed result as a dict (errors in km)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    _say(f"1/4 building the model of {sample_path().name} (surface, dt {SAMPLE_DT_S / 3600:g} h)")
+    model = build_model(sample_path(), out=out / "model", depth=SAMPLE_DEPTH_M, dt=SAMPLE_DT_S, log=lambda m: _say("    " + m))
+    summary = model.groups.summary()
+    regions_png = plot_regions(model.chain.grid, model.groups, out / "regions.png", title="WCOFS surface: flow regions (dt 12 h)")
+    _say(
+        f"    {len(summary['attractors'])} attractors "
+        f"({', '.join(str(a['cells']) for a in summary['attractors'])} cells), "
+        f"transient groups {', '.join(t['label'] + '=' + str(t['cells']) for t in summary['transient_groups'])}"
+    )
+
+    _say(f"2/4 simulating a {steps}-step drifter (RK4, 10 m2/s diffusion) in the forecast field + {perturbation:g} m/s error")
+    model_field = GridField.from_chain(model.chain)
+    truth_field = model_field.perturbed(perturbation, 20_000.0, rng)
+    start = pick_start(model, rng)
+    drifter = simulate_rk4(truth_field, start, steps, model.chain.dt, rng, diffusivity=10.0, jitter=True, depth_m=model.meta.depth)
+    log = drifter.to_log("demo-0001", end=True)
+    (out / "log.json").write_text(log.model_dump_json(indent=2))
+    log_no_end = log.model_copy(update={"end": None})
+
+    _say("3/4 localizing from the compass log (Viterbi + forward-backward)")
+    track = localize(model.chain, log_no_end, groups=model.groups)
+    track_end = localize(model.chain, log, groups=model.groups, end="soft")
+    dr = dead_reckoning(model_field, log, dt=model.chain.dt)
+
+    _say("4/4 writing results")
+    (out / "track.geojson").write_text(json.dumps(track.to_geojson(), indent=1))
+    (out / "track_endfix.geojson").write_text(json.dumps(track_end.to_geojson(), indent=1))
+    (out / "truth.geojson").write_text(json.dumps(_line(drifter.lon, drifter.lat, "true track")))
+    track_png = plot_regions(
+        model.chain.grid,
+        model.groups,
+        out / "track.png",
+        title=f"Simulated drifter, {steps} x 12 h: truth vs estimates",
+        tracks=[
+            ("truth", drifter.lon, drifter.lat),
+            ("HMM (start fix only)", track.lon, track.lat),
+            ("HMM + surfacing fix", track_end.lon, track_end.lat),
+            ("dead reckoning", dr.lon, dr.lat),
+        ],
+    )
+    results = {}
+    for name, est in (("hmm", track), ("hmm_end_fix", track_end), ("dead_reckoning", dr)):
+        e = track_errors(drifter.lon, drifter.lat, est.lon, est.lat)
+        results[name] = {"final_km": round(e.final_km, 2), "summed_km": round(e.summed_km, 1), "mean_km": round(e.mean_km, 2)}
+    result = {
+        "model": str(model.path),
+        "attractors": [a["cells"] for a in summary["attractors"]],
+        "transient_groups": [t["label"] for t in summary["transient_groups"]],
+        "steps": steps,
+        "final_region": track.final_region,
+        "absorption": dict(zip(track.attractor_labels or (), [round(float(p), 3) for p in (track.absorption if track.absorption is not None else [])], strict=True)),
+        "credible_area_km2_last": round(float(track.credible_area_km2[-1]), 1),
+        "errors_km": results,
+        "files": {"regions": str(regions_png), "track_map": str(track_png), "track": str(out / "track.geojson"), "log": str(out / "log.json")},
+    }
+    return result
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    res = run_demo(args.out, steps=args.steps, seed=args.seed, perturbation=args.perturbation)
+    print(f"model: {res['model']}  attractors {res['attractors']}  groups {res['transient_groups']}")
+    print(f"drifter: {res['steps']} readings, ends in region {res['final_region']}, absorption {res['absorption']}, 90% region {res['credible_area_km2_last']} km2")
+    print(f"{'method':<22}{'final km':>10}{'summed km':>12}{'mean km':>10}")
+    for name, e in res["errors_km"].items():
+        print(f"{name:<22}{e['final_km']:>10.2f}{e['summed_km']:>12.1f}{e['mean_km']:>10.2f}")
+    print("files: " + ", ".join(f"{k}={v}" for k, v in res["files"].items()))
+    return 0
+
+
+def add_cli(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``driftloc demo``."""
+    p = sub.add_parser("demo", help="build the shipped sample's model, simulate and localize a drifter, print errors, write plots")
+    p.add_argument("--out", default="demo-output", help="output directory (default demo-output)")
+    p.add_argument("--steps", type=int, default=40, help="compass readings in the simulated log (default 40 = 20 days)")
+    p.add_argument("--seed", type=int, default=7, help="random seed (default 7)")
+    p.add_argument("--perturbation", type=float, default=0.05, help="forecast error of the simulated ocean, m/s rms (default 0.05)")
+    p.set_defaults(func=cmd_demo)

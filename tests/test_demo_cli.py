@@ -1,0 +1,49 @@
+"""The README's first command (``driftloc demo``) and the core CLI commands, end to end."""
+
+from __future__ import annotations
+
+import json
+
+from driftloc.cli import main
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--steps", "12"]) == 0
+    out = capsys.readouterr().out
+    assert "dead_reckoning" in out and "hmm" in out
+    for name in ("regions.png", "track.png", "track.geojson", "truth.geojson", "log.json", "model/model.json"):
+        assert (tmp_path / name).is_file(), name
+    feature = json.loads((tmp_path / "track.geojson").read_text())
+    assert feature["geometry"]["type"] == "LineString"
+    assert len(feature["geometry"]["coordinates"]) == 13 == len(feature["properties"]["datetimes"])
+
+
+def test_build_analyze_localize_cli(tmp_path, capsys, wcofs_path):
+    model_dir = tmp_path / "m"
+    assert main(["build", "--roms", str(wcofs_path), "--out", str(model_dir), "--json"]) == 0
+    capsys.readouterr()
+    assert main(["analyze", str(model_dir), "--json", "--plot", str(tmp_path / "map.png")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert len(summary["attractors"]) >= 2
+    assert all("cells" in a for a in summary["attractors"])
+    assert all({"domiciles", "cells"} <= set(t) for t in summary["transient_groups"])
+    assert (tmp_path / "map.png").stat().st_size > 10_000
+    log = {
+        "log_id": "cli-1", "depth_m": 0, "start_time": "2024-10-17T02:00:00Z", "interval_s": 43200,
+        "start": {"lat": 45.0, "lon": -124.6}, "compass": "N N NE idle E",
+    }
+    (tmp_path / "log.json").write_text(json.dumps(log))
+    out = tmp_path / "track.geojson"
+    assert main(["localize", "--model", str(model_dir), "--log", str(tmp_path / "log.json"), "--out", str(out)]) == 0
+    feature = json.loads(out.read_text())
+    assert len(feature["properties"]["cells"]) == 6
+    assert feature["properties"]["final_region"].startswith("B")
+
+
+def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["build", "--roms", str(tmp_path / "none.nc"), "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err
+    assert "does not exist" in err and "Traceback" not in err
+    (tmp_path / "bad").mkdir()
+    assert main(["analyze", str(tmp_path / "bad")]) == 2
+    assert "not a driftloc model" in capsys.readouterr().err
