@@ -39,8 +39,8 @@ single wrong reading never makes a log impossible; only the chain's sparsity (no
 
 Algorithms
 ----------
-Per record the transition matrix is stored by destination (CSC): for each cell ``j`` its
-predecessors ``i``, ``log P_ij``, ``P_ij`` and the true symbol of ``i -> j``. A Viterbi step is
+Per record the transition matrix is stored by destination (CSC, :class:`Predecessors`): for each
+cell ``j`` its predecessors ``i``, ``log P_ij`` and the true symbol of ``i -> j``. A Viterbi step is
 ``delta'[j] = max_i delta[i] + log P_ij + log Q[sym_ij, o_t]`` over the <= a few dozen
 predecessors of ``j``: O(T * nnz) time in a numba kernel, never a dense ``N x N`` array.
 Back-pointers are the predecessor *slot* (position in ``j``'s list), ``(T, N)`` uint8 when
@@ -62,6 +62,9 @@ forward pass keeps a checkpoint every ``K = ceil(sqrt(T + 1))`` steps and the ba
 recomputes each block's forward vectors from its checkpoint. Per-step summaries (marginal of a
 given path's cell, MAP cell, smallest credible region and its area) are computed on the fly;
 the dense ``(T + 1, N)`` float32 marginals are returned only on request.
+
+The parallel kernels use numba's threading layer (OpenMP here, thread-safe); GNU OpenMP is not
+fork-safe, so start worker processes with "spawn"/"forkserver" after using them.
 
 All probabilities are natural; ``log`` is the natural logarithm; distances are metres unless a
 name ends in ``_km``; areas in ``_km2`` are km^2.
