@@ -124,6 +124,19 @@ class InvalidInput(ServiceError):
     status, slug, title = 422, "invalid-input", "Invalid input"
 
 
+class InvalidRequest(ServiceError):
+    """Input that fails validation; ``errors`` lists every problem (as for HTTP requests)."""
+
+    status, slug, title = 422, "validation-error", "Invalid request"
+
+    @classmethod
+    def from_errors(cls, errors: Sequence[Any], prefix: str | None = None) -> InvalidRequest:
+        errs = field_errors(
+            [{**e, "loc": (prefix, *e.get("loc", ()))} if prefix else e for e in errors]
+        )
+        return cls(_summary(errs), errors=[e.model_dump() for e in errs])
+
+
 class InvalidCursor(ServiceError):
     status, slug, title = 422, "invalid-cursor", "Invalid pagination cursor"
 
@@ -172,6 +185,10 @@ def _lookup(exc: BaseException) -> tuple[int, str, str] | None:
     return None
 
 
+def _summary(errors: Sequence[FieldError]) -> str:
+    return "; ".join(f"{'.'.join(map(str, e.loc))}: {e.msg}" for e in errors)
+
+
 def field_errors(errors: Sequence[Any]) -> list[FieldError]:
     """pydantic / FastAPI error dicts as :class:`FieldError` (no input echoed back)."""
     out = []
@@ -194,12 +211,7 @@ def problem_for(exc: BaseException, instance: str | None = None) -> tuple[Proble
         )
         headers.update(exc.headers)
     elif isinstance(exc, RequestValidationError):
-        errs = field_errors(exc.errors())
-        problem = Problem(
-            type=TYPE_PREFIX + "validation-error", title="Invalid request", status=422,
-            detail="; ".join(f"{'.'.join(map(str, e.loc))}: {e.msg}" for e in errs),
-            instance=instance, errors=errs,
-        )
+        return problem_for(InvalidRequest.from_errors(exc.errors()), instance)
     elif isinstance(exc, StarletteHTTPException):
         phrase = HTTPStatus(exc.status_code).phrase
         detail = exc.detail if isinstance(exc.detail, str) and exc.detail != phrase else None

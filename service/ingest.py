@@ -27,7 +27,9 @@ import uuid
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
+import numba
 import numpy as np
+from pydantic import ValidationError
 from sqlalchemy import insert, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -39,6 +41,7 @@ from driftloc.log import LOG_ID_MAX_LENGTH, LOG_ID_PATTERN, CompassLog
 from service.db import dialect_insert, utcnow
 from service.errors import (
     InvalidInput,
+    InvalidRequest,
     LogConflict,
     LogInProgress,
     LogRejected,
@@ -64,6 +67,7 @@ class IngestOptions:
     lease_s: float = 60.0
     inflight_wait_s: float = 20.0
     poll_s: float = 0.01
+    numba_threads: int = 1  #: threads of one localization (requests run in parallel anyway)
 
 
 @dataclass(frozen=True)
@@ -75,6 +79,15 @@ class IngestResult:
 def content_hash(compass_log: CompassLog) -> str:
     """sha256 of the log's canonical JSON (so formatting and key order do not matter)."""
     return hashlib.sha256(compass_log.model_dump_json().encode()).hexdigest()
+
+
+def parse_upload(raw: bytes | str, max_steps: int) -> CompassLog:
+    """An uploaded JSON log as a :class:`CompassLog` (at most ``max_steps`` readings);
+    :class:`InvalidRequest` listing every problem otherwise."""
+    try:
+        return CompassLog.model_validate_json(raw, context={"max_steps": max_steps})
+    except ValidationError as exc:
+        raise InvalidRequest.from_errors(exc.errors(include_url=False), prefix="body") from exc
 
 
 def check_drifter_id(drifter_id: str) -> None:
@@ -118,7 +131,9 @@ def ingest_log(
     token = uuid.uuid4().hex
     row = _store_received(session, drifter_id, compass_log, raw, digest, token, options.lease_s)
     if row is not None:
-        return IngestResult(process_log(session, registry, row, compass_log, token), False)
+        return IngestResult(
+            process_log(session, registry, row, compass_log, token, options=options), False
+        )
     return _resume(session, registry, drifter_id, compass_log, digest, options)
 
 
@@ -179,7 +194,9 @@ def _resume(
             raise StoredProblem(row.problem)
         token = claim(session, row, options.lease_s)
         if token is not None:
-            return IngestResult(process_log(session, registry, row, compass_log, token), False)
+            return IngestResult(
+                process_log(session, registry, row, compass_log, token, options=options), False
+            )
         if time.monotonic() >= deadline:
             raise LogInProgress(
                 f"log {compass_log.log_id!r} of drifter {drifter_id!r} is being processed by "
@@ -209,19 +226,22 @@ def claim(session: Session, row: Log, lease_s: float) -> str | None:
 
 
 def reprocess_log(
-    session: Session, registry: ModelRegistry, row: Log, *, lease_s: float = 60.0
+    session: Session, registry: ModelRegistry, row: Log, *,
+    options: IngestOptions = IngestOptions(),
 ) -> LogOut | None:
     """Process a stored ``unmatched`` log (e.g. after a model covering it was registered) or a
     ``received`` one whose request died; ``None`` if another request holds it. Raises as
     :func:`ingest_log` when it is still unmatched or the model rejects it."""
-    token = claim(session, row, lease_s)
+    token = claim(session, row, options.lease_s)
     if token is None:
         return None
-    return process_log(session, registry, row, CompassLog.model_validate_json(row.raw), token)
+    log = CompassLog.model_validate_json(row.raw)
+    return process_log(session, registry, row, log, token, options=options)
 
 
 def process_log(
-    session: Session, registry: ModelRegistry, row: Log, compass_log: CompassLog, token: str
+    session: Session, registry: ModelRegistry, row: Log, compass_log: CompassLog, token: str,
+    *, options: IngestOptions = IngestOptions(),
 ) -> LogOut:
     """Match, localize and store the result of a stored log whose lease ``token`` we hold."""
     record: ModelRecord | None = None
@@ -232,7 +252,8 @@ def process_log(
         )
         session.commit()
         loaded = registry.load(record)
-        return _store_track(session, row, token, record, loaded, _localize(loaded, compass_log))
+        track = _localize(loaded, compass_log, options.numba_threads)
+        return _store_track(session, row, token, record, loaded, track)
     except (NoMatchingModel, LogRejected) as exc:
         session.rollback()
         exc.extensions["log_url"] = log_path(row.drifter_id, row.log_id)
@@ -244,7 +265,8 @@ def process_log(
         raise
 
 
-def _localize(loaded: LoadedModel, compass_log: CompassLog) -> Track:
+def _localize(loaded: LoadedModel, compass_log: CompassLog, threads: int) -> Track:
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # for this thread
     try:
         return localize(loaded.hmm, compass_log, groups=loaded.model.groups)
     except ImpossibleLogError as exc:

@@ -6,17 +6,13 @@ from functools import partial
 from typing import Annotated, Any
 
 import anyio
-import numba
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
-from fastapi.exceptions import RequestValidationError
-from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
-from driftloc.log import CompassLog
 from service import fleet, tracks
 from service.deps import Services, ServicesDep, SessionDep, require
 from service.errors import problem_responses
-from service.ingest import IngestResult, ingest_log
+from service.ingest import IngestResult, ingest_log, parse_upload
 from service.pagination import page
 from service.routers.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, LogIdPath
 from service.schemas import LogDetail, LogOut, Page, TrackFeature
@@ -33,21 +29,10 @@ _LOG_BODY: dict[str, Any] = {
 }
 
 
-def parse_log(raw: bytes, max_steps: int) -> CompassLog:
-    """Validate an uploaded body (JSON) into a :class:`CompassLog` under the service's limit."""
-    try:
-        return CompassLog.model_validate_json(raw, context={"max_steps": max_steps})
-    except ValidationError as exc:
-        raise RequestValidationError(
-            [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False)]
-        ) from exc
-
-
-def _ingest(services: Services, session: Session, drifter_id: str, log: CompassLog,
-            raw: str) -> IngestResult:
-    numba.set_num_threads(min(services.settings.numba_threads, numba.config.NUMBA_NUM_THREADS))
-    return ingest_log(session, services.registry, drifter_id, log, raw=raw,
-                      options=services.ingest_options)
+def _ingest(services: Services, session: Session, drifter_id: str, raw: bytes) -> IngestResult:
+    log = parse_upload(raw, services.settings.max_log_steps)
+    return ingest_log(session, services.registry, drifter_id, log,
+                      raw=raw.decode("utf-8", "replace"), options=services.ingest_options)
 
 
 @router.post(
@@ -80,10 +65,8 @@ async def post_log(
     under the same ``log_id`` is 409.
     """
     raw = await request.body()
-    log = parse_log(raw, services.settings.max_log_steps)
     result = await anyio.to_thread.run_sync(
-        partial(_ingest, services, session, drifter_id, log, raw.decode("utf-8", "replace")),
-        limiter=services.limiter,
+        partial(_ingest, services, session, drifter_id, raw), limiter=services.limiter
     )
     response.headers["Location"] = result.log.url
     if result.replayed:
