@@ -786,6 +786,57 @@ def credible_region(marginal: ArrayLike, level: float = 0.9) -> NDArray[np.int64
     return nz[order[: min(k, nz.size)]].astype(np.int64)
 
 
+#: above this many non-zero cells, :func:`credible_summary` bins before sorting
+_SORT_LIMIT = 8192
+_BINS = 4096
+_LOG_RANGE = 80.0  # bins cover values within exp(-80) of the largest; smaller ones share a bin
+
+
+def credible_summary(marginal: ArrayLike, level: float, area_km2: NDArray[np.float64]
+                     ) -> tuple[int, float]:
+    """Size and area of :func:`credible_region` without sorting every cell.
+
+    Large supports are binned by ``log(p / max p)`` into :data:`_BINS` bins; the bins above the
+    one where the cumulative mass crosses ``level`` are taken whole and only the crossing bin is
+    sorted, so a step costs O(N) instead of O(N log N). The result equals the sorted one.
+
+    Args:
+        marginal: ``(N,)`` probabilities.
+        level: credible level in (0, 1].
+        area_km2: ``(N,)`` cell areas.
+
+    Returns:
+        ``(number of cells, area in km^2)``.
+    """
+    g = np.asarray(marginal, dtype=np.float64)
+    nz = np.flatnonzero(g > 0)
+    if nz.size <= _SORT_LIMIT:
+        reg = credible_region(g, level)
+        return int(reg.size), float(area_km2[reg].sum())
+    if not 0.0 < level <= 1.0:
+        raise ValueError(f"credible level must be in (0, 1], got {level}")
+    v = g[nz]
+    target = level * float(v.sum()) * (1.0 - 1e-12)
+    rel = np.log(v / v.max())  # <= 0
+    b = np.minimum(((-rel) * (_BINS / _LOG_RANGE)).astype(np.int64), _BINS - 1)  # 0 = largest
+    mass = np.bincount(b, weights=v, minlength=_BINS)
+    cum = np.cumsum(mass)
+    cross = int(np.searchsorted(cum, target, side="left"))
+    cross = min(cross, _BINS - 1)
+    above = b < cross
+    need = target - (float(cum[cross - 1]) if cross > 0 else 0.0)
+    inbin = np.flatnonzero(b == cross)
+    vals = v[inbin]
+    order = np.argsort(-vals, kind="stable")
+    cs = np.cumsum(vals[order])
+    k = min(int(np.searchsorted(cs, need, side="left")) + 1, inbin.size)
+    if need <= 0:
+        k = 0
+    count = int(above.sum()) + k
+    area = float(area_km2[nz[above]].sum() + area_km2[nz[inbin[order[:k]]]].sum())
+    return count, area
+
+
 class _Summaries:
     """Collects per-step summaries of posterior marginals."""
 
@@ -807,9 +858,7 @@ class _Summaries:
         self.map_prob[t] = gamma[j]
         if self.path_prob is not None and self.path is not None:
             self.path_prob[t] = gamma[self.path[t]]
-        reg = credible_region(gamma, self.level)
-        self.cred_n[t] = reg.size
-        self.cred_area[t] = float(self.area_km2[reg].sum())
+        self.cred_n[t], self.cred_area[t] = credible_summary(gamma, self.level, self.area_km2)
         if self.dense is not None:
             self.dense[t] = gamma
 

@@ -459,6 +459,25 @@ def test_credible_region_is_the_smallest_set(values: list[float], level: float) 
     assert np.all(g[reg] > 0)
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), level=st.floats(0.05, 1.0),
+       shape=st.sampled_from(["exp", "lognormal", "sparse", "peaked"]))
+def test_binned_credible_summary_equals_sorting(seed: int, level: float, shape: str) -> None:
+    from driftloc.hmm import credible_summary
+
+    rng = np.random.default_rng(seed)
+    n = 30_000
+    g = {"exp": rng.exponential(1.0, n), "lognormal": rng.lognormal(0.0, 6.0, n),
+         "sparse": rng.random(n) * (rng.random(n) < 0.5),
+         "peaked": np.exp(-rng.random(n) * 200.0)}[shape]
+    g = g / g.sum()
+    area = rng.uniform(1.0, 20.0, n)
+    reg = credible_region(g, level)
+    count, a = credible_summary(g, level, area)
+    assert count == reg.size
+    assert a == pytest.approx(area[reg].sum(), rel=1e-9)
+
+
 # ---------------------------------------------------------------------------------------------
 # the real sample
 # ---------------------------------------------------------------------------------------------
