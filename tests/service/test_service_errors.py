@@ -153,3 +153,23 @@ async def test_unexpected_errors_are_500_problems_without_internals(app, client,
     monkeypatch.setattr("service.fleet.list_drifters", boom)
     p = assert_problem(await client.get("/drifters"), 500)
     assert "secret" not in json.dumps(p)
+
+
+async def test_unreachable_database_is_503_with_retry_after(settings, make_log):
+    import httpx
+
+    from service.app import create_app
+
+    down = create_app(settings.model_copy(
+        update={"database_url": "postgresql+psycopg://postgres@127.0.0.1:9/none"}))
+    try:
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=down),
+                                     base_url="http://t") as c:
+            for r in (await c.get("/drifters"),
+                      await c.post("/drifters/d1/logs", json=valid(make_log)),
+                      await c.get("/readyz")):
+                p = assert_problem(r, 503)
+                assert "retry-after" in r.headers or p["type"].endswith("not-ready")
+            assert (await c.get("/healthz")).status_code == 200
+    finally:
+        down.state.services.engine.dispose()
