@@ -118,7 +118,9 @@ CSV_FIELDS: tuple[str, ...] = (
     "start_cell",
     "start_region",
     "end_region",
+    "end_cell",
     "travel_km",
+    "off_support",
     "method",
     "final_km",
     "summed_km",
@@ -203,6 +205,7 @@ class EvaluationConfig:
         min_region_cells: smallest region evaluated in experiment ``region``.
         max_regions: at most this many regions (attractors first, then by size).
         start_record: chain / field record of the first interval.
+        methods: methods to estimate (subset of :data:`METHODS`, must include ``"hmm"``).
     """
 
     runs: int = 50
@@ -229,6 +232,7 @@ class EvaluationConfig:
     min_region_cells: int = 3
     max_regions: int = 10
     start_record: int = 0
+    methods: tuple[str, ...] = METHODS
 
     def __post_init__(self) -> None:
         for name in ("runs", "region_runs", "start_runs", "region_steps", "start_steps"):
@@ -244,6 +248,9 @@ class EvaluationConfig:
             raise ValueError(f"unknown experiment(s) {bad}; choose from {list(EXPERIMENTS)}")
         if self.particles < 1:
             raise ValueError(f"particles must be >= 1, got {self.particles}")
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or "hmm" not in self.methods:
+            raise ValueError(f"methods must be a subset of {list(METHODS)} including 'hmm', got {self.methods}")
 
     @classmethod
     def quick(cls, **overrides: Any) -> EvaluationConfig:
@@ -263,7 +270,12 @@ class EvaluationConfig:
 
 @dataclass(frozen=True)
 class RunRecord:
-    """One method's errors on one simulated drifter (one CSV row)."""
+    """One method's errors on one simulated drifter (one CSV row).
+
+    ``travel_km`` is the true start-to-end displacement; ``off_support`` the fraction of the
+    truth's T cell moves that have zero probability in the model's chain (moves the HMM cannot
+    make and must explain as compass errors).
+    """
 
     setting: str
     experiment: str
@@ -273,7 +285,9 @@ class RunRecord:
     start_cell: int
     start_region: str
     end_region: str
+    end_cell: int
     travel_km: float
+    off_support: float
     method: str
     final_km: float
     summed_km: float
@@ -365,7 +379,7 @@ class EvaluationReport:
     def hmm_beats_dead_reckoning(self, setting: str, metric: str = "final_km") -> bool:
         """Whether the HMM's median error is below dead reckoning's at every log length."""
         cfgs = self.configs("length")
-        if not cfgs:
+        if not cfgs or "dead_reckoning" not in self.config.methods:
             return False
         return all(
             self.comparison(setting, "dead_reckoning", config=c, metric=metric).median_a
@@ -584,38 +598,45 @@ def _estimates(
     end_log = end_log_weights(grid, log.end.lon, log.end.lat, "soft", sigma_km=cfg.end_sigma_km)
     # the HMM tracks are Viterbi paths, exactly what localize() returns as Track.cells; calling
     # viterbi() directly skips the forward-backward summaries the evaluation does not use
+    wanted = set(cfg.methods)
     for name, pi, end in (
         ("hmm", pi_det, None),
         ("hmm_neighbourhood", start_distribution(grid, lon0, lat0, "neighbourhood", ring=cfg.ring), None),
         ("hmm_uniform", start_distribution(grid, lon0, lat0, "uniform"), None),
         ("hmm_end", pi_det, end_log),
     ):
+        if name not in wanted:
+            continue
         path = viterbi(ctx.hmm, obs, pi, end_log=end, start_record=rec).path
         out[name] = (grid.lon[path].astype(np.float64), grid.lat[path].astype(np.float64))
-    est: Estimate = dead_reckoning(
-        ctx.model_field,
-        log,
-        dt=ctx.chain.dt,
-        start_record=rec,
-        substep_s=cfg.substep_s,
-        boundary=cfg.boundary,
-    )
-    out["dead_reckoning"] = (est.lon, est.lat)
-    est = particle_filter(
-        ctx.chain,
-        log,
-        rng,
-        field=ctx.model_field,
-        emission=ctx.emission,
-        n_particles=cfg.particles,
-        diffusivity=ctx.pf_diffusivity,
-        substep_s=cfg.substep_s,
-        start_record=rec,
-        boundary=cfg.boundary,
-    )
-    out["particle_filter"] = (est.lon, est.lat)
-    est = straight_line(ctx.model_field, log)
-    out["straight_line"] = (est.lon, est.lat)
+    est: Estimate
+    if "dead_reckoning" in wanted:
+        est = dead_reckoning(
+            ctx.model_field,
+            log,
+            dt=ctx.chain.dt,
+            start_record=rec,
+            substep_s=cfg.substep_s,
+            boundary=cfg.boundary,
+        )
+        out["dead_reckoning"] = (est.lon, est.lat)
+    if "particle_filter" in wanted:
+        est = particle_filter(
+            ctx.chain,
+            log,
+            rng,
+            field=ctx.model_field,
+            emission=ctx.emission,
+            n_particles=cfg.particles,
+            diffusivity=ctx.pf_diffusivity,
+            substep_s=cfg.substep_s,
+            start_record=rec,
+            boundary=cfg.boundary,
+        )
+        out["particle_filter"] = (est.lon, est.lat)
+    if "straight_line" in wanted:
+        est = straight_line(ctx.model_field, log)
+        out["straight_line"] = (est.lon, est.lat)
     return out
 
 
@@ -717,7 +738,8 @@ def run_evaluation(
                 drifter = _simulate(ctx, setting, cell, n_steps, rng)
                 est = _estimates(ctx, drifter, rng)
                 travel = float(haversine_m(drifter.lon[0], drifter.lat[0], drifter.lon[-1], drifter.lat[-1])) / 1000.0
-                for method in METHODS:
+                off = _off_support(chain, drifter.cells, cfg.start_record)
+                for method in cfg.methods:
                     lon, lat = est[method]
                     e = track_errors(drifter.lon, drifter.lat, lon, lat)
                     records.append(
@@ -730,7 +752,9 @@ def run_evaluation(
                             start_cell=cell,
                             start_region=groups.label_of(cell),
                             end_region=groups.label_of(int(drifter.cells[-1])),
+                            end_cell=int(drifter.cells[-1]),
                             travel_km=travel,
+                            off_support=off,
                             method=method,
                             final_km=e.final_km,
                             summed_km=e.summed_km,
@@ -774,9 +798,138 @@ def run_evaluation(
     return report
 
 
+def _off_support(chain: Chain, cells: NDArray[np.int64], start_record: int) -> float:
+    """Fraction of the moves ``cells[t] -> cells[t + 1]`` with zero probability in the chain."""
+    if cells.size < 2:
+        return 0.0
+    bad = 0
+    for rec in np.unique([min(start_record + t, len(chain.P) - 1) for t in range(cells.size - 1)]):
+        ts = np.flatnonzero(np.minimum(start_record + np.arange(cells.size - 1), len(chain.P) - 1) == rec)
+        p = np.asarray(chain.P[int(rec)][cells[ts], cells[ts + 1]]).ravel()
+        bad += int(np.count_nonzero(p <= 0))
+    return bad / (cells.size - 1)
+
+
 def _cell_km(chain: Chain) -> float:
     g = chain.grid
     return float(np.median(np.sqrt(g.dx * g.dy))) / 1000.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Calibration of the HMM's own parameters (r, q) on held-out seeds
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Grid search over the chain's ``r`` and the emission's ``q``.
+
+    Attributes:
+        r_values, q_values: the grid.
+        score: ``(len(r_values), len(q_values))`` float64: median over log lengths of the HMM's
+            median final-location error (km) on the calibration drifters.
+        dead_reckoning: the same score for dead reckoning (does not depend on r or q).
+        best_r, best_q: the grid point with the lowest score.
+        truth, seed, runs, steps: what the calibration drifters were.
+    """
+
+    r_values: tuple[float, ...]
+    q_values: tuple[float, ...]
+    score: NDArray[np.float64]
+    dead_reckoning: float
+    best_r: float
+    best_q: float
+    truth: tuple[str, ...]
+    seed: int
+    runs: int
+    steps: tuple[int, ...]
+
+    def to_markdown(self) -> str:
+        """The score grid as a markdown table (rows r, columns q; best in bold)."""
+        rows = []
+        for i, r in enumerate(self.r_values):
+            cells = []
+            for j, q in enumerate(self.q_values):
+                v = _f(float(self.score[i, j]))
+                cells.append(f"**{v}**" if (r, q) == (self.best_r, self.best_q) else v)
+            rows.append([f"r = {r:g}", *cells])
+        return _table(["", *[f"q = {q:g}" for q in self.q_values]], rows)
+
+
+def calibrate(
+    layer: Layer,
+    dt: float,
+    *,
+    r_values: Sequence[float] = (0.4, 0.6, 0.8, 0.95),
+    q_values: Sequence[float] = (0.6, 0.7, 0.8, 0.9),
+    truth: Sequence[str] = ("rk4-perturbed",),
+    runs: int = 20,
+    steps: Sequence[int] = (20, 40, 60, 80, 100),
+    seed: int = 1000,
+    progress: bool = False,
+    chain_options: dict[str, Any] | None = None,
+    **options: Any,
+) -> CalibrationResult:
+    """Choose the HMM's motion certainty ``r`` (a chain parameter) and compass accuracy ``q``.
+
+    For every ``r`` the chain of ``layer`` is rebuilt (``build_chain(layer, dt, r=r,
+    **chain_options)``); for every ``q`` experiment ``length`` is run with only the HMM and
+    dead reckoning on ``runs`` drifters per length. The drifters depend only on ``seed`` (and
+    the grid), so every grid point sees the same truths. Use a ``seed`` different from the
+    evaluation's so that the parameters are chosen on other drifters than those reported.
+    """
+    from driftloc.cellmap import build_chain
+    from driftloc.model import make_model
+
+    rs = tuple(float(r) for r in r_values)
+    qs = tuple(float(q) for q in q_values)
+    score = np.full((len(rs), len(qs)), np.nan, dtype=np.float64)
+    dr = float("nan")
+    for i, r in enumerate(rs):
+        chain = build_chain(layer, dt, r=r, **(chain_options or {}))
+        mdl = make_model(chain, name=f"calibration r={r:g}")
+        for j, q in enumerate(qs):
+            cfg = EvaluationConfig(
+                runs=runs,
+                steps=tuple(int(s) for s in steps),
+                seed=seed,
+                truth=tuple(truth),
+                experiments=("length",),
+                methods=("hmm", "dead_reckoning"),
+                q=q,
+                **options,
+            )
+            rep = run_evaluation(mdl, config=cfg, truth_layer=layer, progress=progress, examples=False)
+            per_len = [
+                [_median(rep.errors(t, "length", c, "hmm", "final_km")) for c in rep.configs("length")]
+                for t in cfg.truth
+            ]
+            score[i, j] = float(np.median(per_len))
+            if not math.isfinite(dr):
+                dr = float(
+                    np.median(
+                        [
+                            [
+                                _median(rep.errors(t, "length", c, "dead_reckoning", "final_km"))
+                                for c in rep.configs("length")
+                            ]
+                            for t in cfg.truth
+                        ]
+                    )
+                )
+    bi, bj = np.unravel_index(int(np.nanargmin(score)), score.shape)
+    return CalibrationResult(
+        r_values=rs,
+        q_values=qs,
+        score=score,
+        dead_reckoning=dr,
+        best_r=rs[int(bi)],
+        best_q=qs[int(bj)],
+        truth=tuple(truth),
+        seed=int(seed),
+        runs=int(runs),
+        steps=tuple(int(s) for s in steps),
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -805,29 +958,33 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(lines)
 
 
+def _median(v: NDArray[np.float64]) -> float:
+    return float(np.median(v)) if v.size else float("nan")
+
+
 def _markdown(rep: EvaluationReport, image_dir: str | None) -> str:
     cfg, info = rep.config, rep.model_info
+    have = [m for m in METHODS if m in cfg.methods]
+    fair = [m for m in NO_END_METHODS if m in have]
     out: list[str] = ["# driftloc evaluation report", ""]
     g = info["groups"]
     att = ", ".join(f"{a['label']} {a['cells']}" for a in g["attractors"])
     tgs = ", ".join(f"{t['label']} {t['cells']}" for t in g["transient_groups"])
+    step_km = info["median_speed_ms"] * info["dt_s"] / 1000
     out += [
         f"Model `{info['name']}`: {info['n_cells']} water cells of ~{info['cell_km']:.1f} km "
         f"(grid {info['grid_shape'][0]} x {info['grid_shape'][1]}), dt = {info['dt_s']:g} s, "
-        f"r = {info['r']:g}, rule `{info['rule']}`, median current "
-        f"{info['median_speed_ms']:.2f} m/s (~{info['median_speed_ms'] * info['dt_s'] / 1000:.1f} "
-        f"km per step). Attractors (cells): {att}. Transient groups: {tgs}.",
+        f"r = {info['r']:g}, rule `{info['rule']}`, median current {info['median_speed_ms']:.2f} m/s "
+        f"(~{step_km:.1f} km per step). Attractors (cells): {att}. Transient groups: {tgs}.",
         "",
-        f"Seed {cfg.seed}; HMM compass accuracy q = {cfg.q:g}, simulated compass q = "
-        f"{cfg.compass_q:g}; truth diffusivity K = {cfg.diffusivity:g} m²/s; perturbation "
-        f"{cfg.perturbation:g} m/s RMS at {cfg.perturbation_km:g} km; particle filter "
-        f"{cfg.particles} particles, K = {info['pf_diffusivity']:.0f} m²/s; RK4 sub-step "
-        f"{cfg.substep_s:g} s; walls: `{cfg.boundary}`; neighbourhood start: ring {cfg.ring}. "
-        f"Wall time {rep.elapsed_s:.0f} s.",
+        f"Seed {cfg.seed}; HMM compass accuracy q = {cfg.q:g}, simulated compass q = {cfg.compass_q:g}; "
+        f"truth diffusivity K = {cfg.diffusivity:g} m²/s; perturbation {cfg.perturbation:g} m/s RMS at "
+        f"{cfg.perturbation_km:g} km; particle filter {cfg.particles} particles, "
+        f"K = {info['pf_diffusivity']:.0f} m²/s; RK4 sub-step {cfg.substep_s:g} s; walls: `{cfg.boundary}`; "
+        f"neighbourhood start: ring {cfg.ring}. Wall time {rep.elapsed_s:.0f} s.",
         "",
-        "Errors in km: **final** = distance between estimated and true last position; "
-        "**summed** = sum over the T positions after each reading (the paper's whole-trajectory "
-        "error); **mean** = summed / T.",
+        "Errors in km: **final** = distance between estimated and true last position; **summed** = sum over "
+        "the T positions after each reading (the paper's whole-trajectory error); **mean** = summed / T.",
         "",
         "Settings:",
         "",
@@ -836,37 +993,40 @@ def _markdown(rep: EvaluationReport, image_dir: str | None) -> str:
         extra = f" ({info['truth_layer']})" if s == "rk4-layer" and info.get("truth_layer") else ""
         out.append(f"- `{s}`: {SETTINGS[s]}{extra}")
     out.append("")
+    out += _diagnostics(rep)
     lengths = rep.configs("length")
-    if lengths:
+    if lengths and "dead_reckoning" in have:
         out += ["## Headline: HMM vs dead reckoning, final-location error by log length", ""]
         rows = []
         for s in rep.settings():
-            beats = rep.hmm_beats_dead_reckoning(s)
             cells = []
             for c in lengths:
                 cmp = rep.comparison(s, "dead_reckoning", config=c)
-                cells.append(f"{_f(cmp.median_a)} / {_f(cmp.median_b)}")
-            rows.append([f"`{s}`", *cells, "**yes**" if beats else "no"])
+                cells.append(f"{_f(cmp.median_a)} / {_f(cmp.median_b)} ({_pct(cmp.win_rate)})")
+            rows.append([f"`{s}`", *cells, "**yes**" if rep.hmm_beats_dead_reckoning(s) else "no"])
         out += [
-            "Median final error, HMM / dead reckoning (km), and whether the HMM's median is lower at every length:",
+            "Median final error, HMM / dead reckoning (km), with the share of drifters where the HMM is closer; "
+            "last column: is the HMM's median lower at every length?",
             "",
             _table(["setting", *[f"{c} steps" for c in lengths], "HMM lower at every length"], rows),
             "",
         ]
+    if lengths:
         out += ["## How much the HMM beats each baseline (experiment 1, all lengths pooled)", ""]
         out += [
             "Paired over the same drifters: medians, reduction = 1 − median(HMM)/median(baseline), "
-            "wins = share of drifters where the HMM's error is smaller.",
+            "wins = share of drifters where the HMM's error is smaller (ties count half).",
             "",
         ]
         rows = []
         for s in rep.settings():
-            for base in ("dead_reckoning", "particle_filter", "hmm_uniform"):
+            for base in [b for b in ("dead_reckoning", "particle_filter", "hmm_uniform") if b in have]:
                 for metric in ("final_km", "summed_km"):
                     cmp = rep.comparison(s, base, metric=metric)
                     rows.append(
                         [
                             f"`{s}`",
+                            "HMM",
                             _LABELS[base],
                             metric.removesuffix("_km"),
                             _f(cmp.median_a),
@@ -875,16 +1035,14 @@ def _markdown(rep: EvaluationReport, image_dir: str | None) -> str:
                             _pct(cmp.win_rate),
                         ]
                     )
-            for metric in ("final_km", "mean_km"):
-                cmp = Comparison.of(
-                    rep.errors(s, "length", None, "hmm_end", metric),
-                    rep.errors(s, "length", None, "straight_line", metric),
-                )
+            if "hmm_end" in have and "straight_line" in have:
+                cmp = rep.comparison(s, "straight_line", metric="mean_km", method="hmm_end")
                 rows.append(
                     [
                         f"`{s}`",
-                        "straight line (HMM + end fix vs)",
-                        metric.removesuffix("_km"),
+                        "HMM + end fix",
+                        _LABELS["straight_line"],
+                        "mean",
                         _f(cmp.median_a),
                         _f(cmp.median_b),
                         _pct(cmp.reduction),
@@ -895,12 +1053,13 @@ def _markdown(rep: EvaluationReport, image_dir: str | None) -> str:
             _table(
                 [
                     "setting",
+                    "method",
                     "baseline",
                     "error",
-                    "HMM median",
+                    "method median",
                     "baseline median",
                     "reduction",
-                    "HMM wins",
+                    "method wins",
                 ],
                 rows,
             ),
@@ -911,104 +1070,122 @@ def _markdown(rep: EvaluationReport, image_dir: str | None) -> str:
             out += [f"### `{s}`", ""]
             if image_dir is not None:
                 out += [f"![error vs length, {s}]({image_dir}/length_{_slug(s)}.png)", ""]
-            for metric in ("final_km", "summed_km"):
-                hdr = ["method", *[f"{c} steps" for c in lengths]]
-                rows = []
-                for m in METHODS:
-                    rows.append(
-                        [_LABELS[m]] + [_f(float(np.median(rep.errors(s, "length", c, m, metric)))) for c in lengths]
-                    )
+                if "hmm_end" in have:
+                    out += [f"![with the end fix, {s}]({image_dir}/endfix_{_slug(s)}.png)", ""]
+            for metric in ("final_km", "summed_km", "mean_km"):
+                rows = [
+                    [_LABELS[m]] + [_f(_median(rep.errors(s, "length", c, m, metric))) for c in lengths] for m in have
+                ]
                 out += [
                     f"Median {metric.removesuffix('_km')} error (km):",
                     "",
-                    _table(hdr, rows),
+                    _table(["method", *[f"{c} steps" for c in lengths]], rows),
                     "",
                 ]
-            hdr = ["steps", "method", "n", "mean", "p10", "p25", "median", "p75", "p90"]
-            rows = []
-            for c in lengths:
-                for m in NO_END_METHODS:
-                    rows.append([c, _LABELS[m], *_stats_row(rep.errors(s, "length", c, m, "final_km"))])
-            out += ["Final error distribution (km):", "", _table(hdr, rows), ""]
-            trav = [
-                np.median([r.travel_km for r in rep.select(setting=s, experiment="length", config=c, method="hmm")])
-                for c in lengths
+            rows = [
+                [c, _LABELS[m], *_stats_row(rep.errors(s, "length", c, m, "final_km"))] for c in lengths for m in fair
             ]
             out += [
-                "Median true displacement start → end (km): "
-                + ", ".join(f"{c} steps {_f(float(t))}" for c, t in zip(lengths, trav, strict=True)),
+                "Final error distribution (km):",
+                "",
+                _table(["steps", "method", "n", "mean", "p10", "p25", "median", "p75", "p90"], rows),
                 "",
             ]
     regions = rep.configs("region")
     if regions:
-        out += [
-            f"## Experiment 2: by start region ({cfg.region_steps} steps, {cfg.region_runs} drifters each)",
-            "",
-        ]
+        out += [f"## Experiment 2: by start region ({cfg.region_steps} steps, {cfg.region_runs} drifters each)", ""]
         if rep.skipped_regions:
             out += [
-                f"Regions with fewer than {cfg.min_region_cells} cells (or beyond "
-                f"{cfg.max_regions}) left out: {', '.join(rep.skipped_regions)}.",
+                f"Left out (fewer than {cfg.min_region_cells} cells, or beyond {cfg.max_regions} regions): "
+                f"{', '.join(rep.skipped_regions)}.",
                 "",
             ]
         for s in rep.settings():
             out += [f"### `{s}`", ""]
             if image_dir is not None:
                 out += [f"![error by region, {s}]({image_dir}/region_{_slug(s)}.png)", ""]
-            hdr = ["region", *[f"{_LABELS[m]} final / summed" for m in NO_END_METHODS]]
-            rows = []
-            for c in regions:
-                rows.append(
-                    [c]
-                    + [
-                        f"{_f(float(np.median(rep.errors(s, 'region', c, m, 'final_km'))))} / "
-                        f"{_f(float(np.median(rep.errors(s, 'region', c, m, 'summed_km'))), 0)}"
-                        for m in NO_END_METHODS
-                    ]
-                )
-            out += ["Median errors (km):", "", _table(hdr, rows), ""]
+            rows = [
+                [c]
+                + [
+                    f"{_f(_median(rep.errors(s, 'region', c, m, 'final_km')))} / "
+                    f"{_f(_median(rep.errors(s, 'region', c, m, 'summed_km')), 0)}"
+                    for m in fair
+                ]
+                for c in regions
+            ]
+            out += ["Median final / summed error (km):", "", _table(["region", *[_LABELS[m] for m in fair]], rows), ""]
     if rep.configs("start"):
         out += [
             "## Experiment 3: deterministic vs neighbourhood start "
-            f"({cfg.start_steps} steps, {cfg.start_runs} drifters)",
+            f"({cfg.start_steps} steps, {cfg.start_runs} drifters, ring {cfg.ring})",
             "",
         ]
-        hdr = [
-            "setting",
-            "start",
-            "n",
-            "mean",
-            "p10",
-            "p25",
-            "median",
-            "p75",
-            "p90",
-            "median summed",
-        ]
         rows = []
+        starts = [m for m in ("hmm", "hmm_neighbourhood", "hmm_uniform") if m in have]
         for s in rep.settings():
-            for m in ("hmm", "hmm_neighbourhood", "hmm_uniform"):
+            for m in starts:
                 v = rep.errors(s, "start", "start", m, "final_km")
                 sm = rep.errors(s, "start", "start", m, "summed_km")
-                rows.append(
-                    [
-                        f"`{s}`",
-                        _LABELS[m],
-                        *_stats_row(v),
-                        _f(float(np.median(sm)) if sm.size else float("nan"), 0),
-                    ]
-                )
-        out += ["Final error (km) and median summed error (km):", "", _table(hdr, rows), ""]
+                rows.append([f"`{s}`", _LABELS[m], *_stats_row(v), _f(_median(sm), 0)])
+        out += [
+            "Final error (km) and median summed error (km):",
+            "",
+            _table(["setting", "start", "n", "mean", "p10", "p25", "median", "p75", "p90", "median summed"], rows),
+            "",
+        ]
         if image_dir is not None:
-            for s in rep.settings():
-                out += [f"![deterministic vs neighbourhood, {s}]({image_dir}/start_{_slug(s)}.png)"]
+            out += [f"![deterministic vs neighbourhood, {s}]({image_dir}/start_{_slug(s)}.png)" for s in rep.settings()]
             out.append("")
     if image_dir is not None and rep.examples:
         out += ["## Example tracks", ""]
-        for ex in rep.examples:
-            out += [f"![example, {ex.setting}]({image_dir}/example_{_slug(ex.setting)}.png)"]
+        out += [f"![example, {ex.setting}]({image_dir}/example_{_slug(ex.setting)}.png)" for ex in rep.examples]
         out.append("")
     return "\n".join(out)
+
+
+def _diagnostics(rep: EvaluationReport) -> list[str]:
+    """Per-setting facts about the simulated truths (experiment 1): how far they went, how often
+    they moved where the chain cannot, where they ended."""
+    rows = []
+    for s in rep.settings():
+        recs = rep.select(setting=s, experiment="length", method="hmm")
+        if not recs:
+            continue
+        travel = np.array([r.travel_km for r in recs])
+        off = np.array([r.off_support for r in recs])
+        end = np.array([r.end_cell for r in recs], dtype=np.int64)
+        at_wall = float(np.mean(rep.grid.boundary[end])) if rep.grid is not None else float("nan")
+        in_att = float(np.mean([r.end_region.startswith("B_") for r in recs]))
+        rows.append(
+            [
+                f"`{s}`",
+                str(len(recs)),
+                _f(float(np.median(travel))),
+                _pct(float(np.mean(off))),
+                _pct(at_wall),
+                _pct(in_att),
+            ]
+        )
+    if not rows:
+        return []
+    return [
+        "Simulated truths of experiment 1 (all lengths): median start-to-end displacement, share of "
+        "true cell moves with zero probability in the chain (the HMM cannot make them and must explain "
+        "them as compass errors), share ending on a wall or grid-edge cell, share ending in an attractor.",
+        "",
+        _table(
+            [
+                "setting",
+                "drifters",
+                "median displacement km",
+                "moves off the chain",
+                "end at wall/edge",
+                "end in attractor",
+            ],
+            rows,
+        ),
+        "",
+    ]
 
 
 def _slug(s: str) -> str:
@@ -1080,36 +1257,48 @@ def write_figures(rep: EvaluationReport, out_dir: Path) -> dict[str, Path]:
             fontsize=8,
         )
 
+    have = set(rep.config.methods)
+    specs = (
+        ("length", "length", NO_END_METHODS, ("final_km", "summed_km"), "compass readings (steps)"),
+        ("region", "region", NO_END_METHODS, ("final_km", "summed_km"), "start region"),
+        ("start", "start", ("hmm", "hmm_neighbourhood", "hmm_uniform"), ("final_km", "summed_km"), ""),
+        (
+            "endfix",
+            "length",
+            ("hmm", "hmm_end", "straight_line", "particle_filter"),
+            ("mean_km", "final_km"),
+            "compass readings (steps)",
+        ),
+    )
+    titles = {
+        "final_km": "final-location error",
+        "summed_km": "whole-trajectory (summed) error",
+        "mean_km": "mean per-step error",
+    }
     for s in rep.settings():
-        for exp, methods, xl in (
-            ("length", NO_END_METHODS, "compass readings (steps)"),
-            ("region", NO_END_METHODS, "start region"),
-            ("start", ("hmm", "hmm_neighbourhood", "hmm_uniform"), ""),
-        ):
+        for name, exp, wanted, metrics, xl in specs:
             cfgs = rep.configs(exp)
-            if not cfgs:
+            methods = [m for m in wanted if m in have]
+            if not cfgs or len(methods) < 2:
                 continue
             labels = cfgs if exp != "start" else [f"{rep.config.start_steps} steps"]
             fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-            for ax, metric, title in (
-                (axes[0], "final_km", "final-location error"),
-                (axes[1], "summed_km", "whole-trajectory (summed) error"),
-            ):
+            for ax, metric in zip(axes, metrics, strict=True):
                 data = {
                     (lab, m): rep.errors(s, exp, c, m, metric)
                     for lab, c in zip(labels, cfgs, strict=True)
                     for m in methods
                 }
                 _grouped_boxes(ax, labels, methods, data, "km")
-                ax.set_title(title, fontsize=10)
+                ax.set_title(titles[metric], fontsize=10)
                 ax.set_xlabel(xl)
             legend(fig, methods)
             fig.suptitle(f"{s}: {SETTINGS[s]}", fontsize=9, y=0.01, va="bottom")
             fig.tight_layout(rect=(0, 0.04, 1, 0.92))
-            p = out_dir / f"{exp}_{_slug(s)}.png"
+            p = out_dir / f"{name}_{_slug(s)}.png"
             fig.savefig(p, dpi=110)
             plt.close(fig)
-            files[f"{exp}_{s}"] = p
+            files[f"{name}_{s}"] = p
     for ex in rep.examples:
         fig, ax = plt.subplots(figsize=(5.5, 7))
         d = ex.truth
@@ -1122,7 +1311,7 @@ def write_figures(rep: EvaluationReport, out_dir: Path) -> dict[str, Path]:
                     g.lon[a], g.lat[a], s=9, color="#6a3d9a", marker="s", lw=0, zorder=1, label="attractor cells"
                 )
         ax.plot(d.lon, d.lat, "k-", lw=2.2, label="truth")
-        for m in ("hmm", "dead_reckoning", "particle_filter", "hmm_end"):
+        for m in [m for m in ("hmm", "dead_reckoning", "particle_filter", "hmm_end") if m in ex.estimates]:
             lon, lat = ex.estimates[m]
             ax.plot(lon, lat, "-", color=_COLOURS[m], lw=1.3, label=_LABELS[m])
         ax.plot(d.lon[0], d.lat[0], "o", color="gold", mec="k", ms=8, label="start")
@@ -1204,6 +1393,12 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         help="RMS speed of the rk4-perturbed perturbation, m/s (default 0.1)",
     )
+    p.add_argument(
+        "--flow-map",
+        action="store_true",
+        help="evaluate the model's chain rebuilt from the RK4 flow map over dt (experimental, "
+        "driftloc.simulate.flow_map_chain) instead of the model as built",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cli_evaluate)
     return p
@@ -1215,6 +1410,11 @@ def _cli_evaluate(args: argparse.Namespace) -> int:
 
     try:
         mdl = load_model(args.model)
+        if args.flow_map:
+            from driftloc.model import make_model
+            from driftloc.simulate import flow_map_chain
+
+            mdl = make_model(flow_map_chain(mdl.chain), name=f"{mdl.meta.name}+flowmap", source=mdl.meta.source)
         truth = tuple(t.strip() for t in str(args.truth).split(",") if t.strip())
         layer = None
         if args.truth_roms:

@@ -819,3 +819,61 @@ def simulate_rk4(
         depth_m=float(depth_m),
         truth=f"rk4 in {field.name} (K = {diffusivity:g} m^2/s)",
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# Flow-map chain (experimental model variant)
+# ----------------------------------------------------------------------------------------------
+
+
+def flow_map_images(
+    field: GridField,
+    dt: float,
+    *,
+    samples: int = 3,
+    record: int = 0,
+    substep_s: float = 3600.0,
+) -> NDArray[np.int64]:
+    """Perfect-motion images from the RK4 flow map over ``dt`` seconds.
+
+    The GCM chain of :mod:`driftloc.cellmap` maps each sample point ``p`` of a cell to the cell
+    of the single Euler step ``p + dt F(p)``. Over a 12 h step in an eddying field (several
+    cells per step) that overshoots curved flow lines. Here each of the ``samples x samples``
+    points (spread as in ``cellmap``'s sampling rule; all inside the cell's own square) is
+    advected with :func:`advect` (RK4 sub-steps of ``substep_s`` seconds in the frozen field of
+    ``record``, no diffusion) and its image is the cell it ends in.
+
+    Returns:
+        ``(N, samples**2)`` int64 cell ids, the input ``cellmap.transition_matrix`` takes.
+    """
+    if samples < 1:
+        raise ValueError(f"samples must be >= 1, got {samples}")
+    g = field.grid
+    f = (np.arange(samples, dtype=np.float64) + 0.5) / samples - 0.5
+    a, b = np.meshgrid(f, f, indexing="ij")
+    e0 = (g.iy[:, None] + a.ravel()[None, :]).ravel().astype(np.float64)
+    x0 = (g.ix[:, None] + b.ravel()[None, :]).ravel().astype(np.float64)
+    pe, px = advect(field, e0, x0, steps=1, dt=dt, substep_s=substep_s, start_record=record)
+    return field.cells(pe[1], px[1]).reshape(g.n, samples * samples)
+
+
+def flow_map_chain(chain: Chain, *, substep_s: float = 3600.0) -> Chain:
+    """The chain rebuilt with :func:`flow_map_images` (same grid, r, rule, boundary rule and
+    samples; one matrix per record of ``chain``): an experimental model variant measured in
+    docs/evaluation.md, meant to become an integrator option of ``driftloc.cellmap``."""
+    from dataclasses import replace
+
+    from driftloc.cellmap import transition_matrix
+
+    field = GridField.from_chain(chain)
+    mats = tuple(
+        transition_matrix(
+            chain.grid,
+            flow_map_images(field, chain.dt, samples=chain.samples, record=rec, substep_s=substep_s),
+            chain.r,
+            chain.rule,
+            chain.boundary,
+        )
+        for rec in range(len(chain.P))
+    )
+    return replace(chain, P=mats)
