@@ -246,12 +246,14 @@ class Links:
 
     ``ptr`` ``(N + 1,)`` int64 offsets per cell; ``code`` ``(E,)`` uint32 ``other | sym << 28``
     where ``other`` is the source cell (by-destination storage, forward pass) or the
-    destination cell (by-source storage, backward pass); ``p`` ``(E,)`` float64 probabilities.
+    destination cell (by-source storage, backward pass); ``p`` ``(E,)`` float64 probabilities;
+    ``halo`` = ``max |src - dst|`` in cell ids.
     """
 
     ptr: NDArray[np.int64]
     code: NDArray[np.uint32]
     p: NDArray[np.float64]
+    halo: int = 0
 
 
 def _compressed(chain: Chain, record: int, emission: Emission, by: Literal["dst", "src"]
@@ -273,16 +275,21 @@ def _compressed(chain: Chain, record: int, emission: Emission, by: Literal["dst"
 def build_predecessors(chain: Chain, record: int, emission: Emission) -> Predecessors:
     """The :class:`Predecessors` of ``chain.P[record]`` under ``emission`` (vectorised)."""
     ptr, code, p = _compressed(chain, record, emission, "dst")
-    src = (code & np.uint32(CELL_MASK)).astype(np.int64)
-    dst = np.repeat(np.arange(ptr.size - 1, dtype=np.int64), np.diff(ptr))
-    halo = int(np.abs(src - dst).max(initial=0))
-    return Predecessors(ptr=ptr, code=code, logp=np.log(p).astype(np.float32), halo=halo)
+    return Predecessors(ptr=ptr, code=code, logp=np.log(p).astype(np.float32),
+                        halo=_halo(ptr, code))
 
 
 def build_links(chain: Chain, record: int, emission: Emission, by: Literal["dst", "src"]) -> Links:
     """The :class:`Links` of ``chain.P[record]``: by destination (forward) or source (backward)."""
     ptr, code, p = _compressed(chain, record, emission, by)
-    return Links(ptr=ptr, code=code, p=p)
+    return Links(ptr=ptr, code=code, p=p, halo=_halo(ptr, code))
+
+
+def _halo(ptr: NDArray[np.int64], code: NDArray[np.uint32]) -> int:
+    """``max |own - other|`` over the entries of a compressed matrix, in cell ids."""
+    other = (code & np.uint32(CELL_MASK)).astype(np.int64)
+    own = np.repeat(np.arange(ptr.size - 1, dtype=np.int64), np.diff(ptr))
+    return int(np.abs(other - own).max(initial=0))
 
 
 class CompassHMM:
@@ -465,19 +472,32 @@ def _backtrack(last, back, blk, ptr, code):  # pragma: no cover - jit
     return path
 
 
-def _forward_pass(buf, obs, blk, ptr, code, p, qt, every, store, scales):  # pragma: no cover
-    """Scaled forward recursion. ``buf`` (2, N): row 0 holds a normalised alpha_0 on entry;
-    after step t the normalised alpha_{t+1} is in row (t + 1) % 2 and its pre-normalisation sum
-    in ``scales[t]``. When ``(t + 1) % every == 0`` alpha_{t+1} is copied to
-    ``store[(t + 1) // every]``. Returns the first step with zero total mass, or -1."""
+def _forward_pass(buf, obs, blk, ptr, code, p, qt, every, store, scales, halo):  # pragma: no cover
+    """Scaled forward recursion. ``buf`` (2, N): row 0 holds a normalised alpha_0 on entry and
+    row 1 zeros; after step t the normalised alpha_{t+1} is in row (t + 1) % 2 and its
+    pre-normalisation sum in ``scales[t]``. When ``(t + 1) % every == 0`` alpha_{t+1} is copied
+    to ``store[(t + 1) // every]`` (whose rows must be zero outside the support).
+
+    Only the window of cell ids that can hold mass is computed: the support of alpha_0 widened
+    by ``halo`` ids per step (cells are row-major, so a deterministic start touches a few rows
+    at first instead of the whole grid). Returns the first step with zero mass, or -1."""
     n = buf.shape[1]
+    lo = n
+    hi = 0
+    a0 = buf[0]
+    for j in range(n):
+        if a0[j] != 0.0:
+            lo = min(lo, j)
+            hi = j + 1
     for t in range(obs.size):
         cur = buf[t % 2]
         nxt = buf[(t + 1) % 2]
+        lo = max(0, lo - halo)
+        hi = min(n, hi + halo)
         b = blk[t]
         qr = qt[obs[t]]
         total = 0.0
-        for j in prange(n):
+        for j in prange(lo, hi):
             acc = 0.0
             for e in range(ptr[b, j], ptr[b, j + 1]):
                 c = code[e]
@@ -490,7 +510,7 @@ def _forward_pass(buf, obs, blk, ptr, code, p, qt, every, store, scales):  # pra
         inv = 1.0 / total
         keep = (t + 1) % every == 0
         k = (t + 1) // every
-        for j in prange(n):
+        for j in prange(lo, hi):
             nxt[j] *= inv
             if keep:
                 store[k, j] = nxt[j]
@@ -914,7 +934,9 @@ def forward_backward(
             )
         dense = np.zeros((T + 1, n), dtype=np.float32)
     used, blk = _plan(hmm, T, start_record)
-    ptr_f, (code_f, p_f) = _stack([hmm.links(r, "dst") for r in used], ("code", "p"))
+    fwd_links = [hmm.links(r, "dst") for r in used]
+    halo = max(lk.halo for lk in fwd_links)
+    ptr_f, (code_f, p_f) = _stack(fwd_links, ("code", "p"))
     ptr_b, (code_b, p_b) = _stack([hmm.links(r, "src") for r in used], ("code", "p"))
     qt = np.ascontiguousarray(hmm.Q.T)
     par = _threads(threads, int(code_f.size // len(used))) > 1
@@ -923,12 +945,12 @@ def forward_backward(
 
     K = max(1, math.isqrt(T + 1) + (0 if math.isqrt(T + 1) ** 2 == T + 1 else 1))
     n_ck = T // K + 1
-    store = np.empty((n_ck, n), dtype=np.float64)
+    store = np.zeros((n_ck, n), dtype=np.float64)
     store[0] = pi
-    buf = np.empty((2, n), dtype=np.float64)
+    buf = np.zeros((2, n), dtype=np.float64)
     buf[0] = pi
     scales = np.empty(T, dtype=np.float64)
-    dead = fwd(buf, obs, blk, ptr_f, code_f, p_f, qt, K, store, scales)
+    dead = fwd(buf, obs, blk, ptr_f, code_f, p_f, qt, K, store, scales, halo)
     if dead >= 0:
         raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
     alpha_T = buf[T % 2].copy()
@@ -945,13 +967,13 @@ def forward_backward(
             continue
         e = min(s + K, T)
         m = e - s  # states s..e-1
-        alphas = np.empty((m, n), dtype=np.float64)
+        alphas = np.zeros((m, n), dtype=np.float64)
         alphas[0] = store[k]
         if m > 1:
-            buf2 = np.empty((2, n), dtype=np.float64)
+            buf2 = np.zeros((2, n), dtype=np.float64)
             buf2[0] = store[k]
             sc = np.empty(m - 1, dtype=np.float64)
-            fwd(buf2, obs[s : e - 1], blk[s : e - 1], ptr_f, code_f, p_f, qt, 1, alphas, sc)
+            fwd(buf2, obs[s : e - 1], blk[s : e - 1], ptr_f, code_f, p_f, qt, 1, alphas, sc, halo)
         out = np.empty((m + 1, n), dtype=np.float64)
         out[m] = beta_next
         bwd(out, alphas, obs[s:e], blk[s:e], ptr_b, code_b, p_b, qt, scales[s:e])
