@@ -13,11 +13,14 @@ than 201 counts as an error. A time cap bounds each run. Prints one line per dat
 its LAST line one JSON object::
 
     {"sqlite": {"uploads_per_s", "p50_ms", "p99_ms", "errors", "uploads", "clients",
-                "workers", "seconds"},
+                "workers", "seconds", "server_cpu_ms_per_upload", "client_cpu_ms_per_upload"},
      "postgresql": {...}}
 
 Latency is measured at the client, from sending the request to reading the whole response.
-Clients and server share the machine. Target: >= 200 uploads/s and p99 < 250 ms.
+Clients and server share the machine; the CPU time the server processes (all workers) and the
+client spent per upload shows what the figures would be without other load: on C idle cores the
+ceiling is about ``C * 1000 / (server + client CPU ms)`` uploads/s. Target: >= 200 uploads/s
+and p99 < 250 ms.
 """
 
 from __future__ import annotations
@@ -127,10 +130,15 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path,
         prepare(url, model_dir)
         env = {**os.environ, "DRIFTLOC_DATABASE_URL": url,
                "DRIFTLOC_MODEL_DIR": str(model_dir.parent), "DRIFTLOC_BOOTSTRAP_SAMPLE": "false"}
-        with running_service(env, workers=args.workers) as base:
+        with running_service(env, workers=args.workers) as service:
             # not counted: connection set-up and each worker's first requests
-            asyncio.run(load(base, warm, args.clients, 30.0))
-            result = asyncio.run(load(base, timed, args.clients, args.cap))
+            asyncio.run(load(service.base_url, warm, args.clients, 30.0))
+            server0, client0 = service.cpu_seconds(), time.process_time()
+            result = asyncio.run(load(service.base_url, timed, args.clients, args.cap))
+            server_cpu, client_cpu = service.cpu_seconds() - server0, time.process_time() - client0
+    done = max(result["uploads"], 1)
+    result.update(server_cpu_ms_per_upload=round(1000 * server_cpu / done, 1),
+                  client_cpu_ms_per_upload=round(1000 * client_cpu / done, 1))
     result.update(clients=args.clients, workers=args.workers)
     return result
 
@@ -162,8 +170,9 @@ def main() -> None:
             r = results[kind]
             print(f"{kind:>10}: {r['uploads']} uploads in {r['seconds']} s, "
                   f"{r['uploads_per_s']} uploads/s, p50 {r['p50_ms']} ms, p99 {r['p99_ms']} ms, "
-                  f"{r['errors']} errors ({args.clients} clients, {args.workers} workers)",
-                  flush=True)
+                  f"{r['errors']} errors ({args.clients} clients, {args.workers} workers); "
+                  f"CPU per upload: server {r['server_cpu_ms_per_upload']} ms, "
+                  f"client {r['client_cpu_ms_per_upload']} ms", flush=True)
     print(json.dumps(results))
 
 

@@ -3,6 +3,7 @@ the tests that need a real server (not part of serving)."""
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
@@ -10,6 +11,7 @@ import time
 import uuid
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
@@ -42,13 +44,34 @@ def scratch_database(server_url: str | None, sqlite_dir: Path) -> Iterator[str]:
         admin.dispose()
 
 
+@dataclass(frozen=True)
+class LocalService:
+    base_url: str
+    pid: int
+
+    def cpu_seconds(self) -> float:
+        """CPU time (user + system) used so far by the server and its worker processes."""
+        return _tree_cpu(self.pid)
+
+
+def _tree_cpu(pid: int) -> float:
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return 0.0
+    own = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return own + sum(_tree_cpu(int(c)) for c in children)
+
+
 @contextmanager
 def running_service(
     env: Mapping[str, str], *, workers: int = 1, cwd: Path | None = None,
     timeout_s: float = 90.0,
-) -> Iterator[str]:
+) -> Iterator[LocalService]:
     """``driftloc-service serve`` on 127.0.0.1 at a free port with environment ``env``; yields
-    its base URL once ``/readyz`` answers 200, and stops it afterwards."""
+    it once ``/readyz`` answers 200, and stops it afterwards."""
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     proc = subprocess.Popen(
@@ -70,7 +93,7 @@ def running_service(
             if time.monotonic() > deadline:
                 raise TimeoutError(f"the service was not ready within {timeout_s:g} s")
             time.sleep(0.2)
-        yield base
+        yield LocalService(base_url=base, pid=proc.pid)
     finally:
         proc.terminate()
         try:

@@ -19,7 +19,8 @@ def test_first_serve_on_sqlite_bootstraps_and_accepts_a_log(tmp_path: Path, make
     env = {k: v for k, v in os.environ.items() if not k.startswith("DRIFTLOC_")}
     env.update(DRIFTLOC_DATABASE_URL=f"sqlite:///{tmp_path / 'fleet.db'}",
                DRIFTLOC_MODEL_DIR=str(tmp_path / "models"))
-    with running_service(env, cwd=tmp_path) as base:
+    with running_service(env, cwd=tmp_path) as service:
+        base = service.base_url
         log = make_log(80, steps=10)
         r = httpx.post(f"{base}/drifters/first/logs", json=log.model_dump(mode="json"), timeout=30)
         assert r.status_code == 201, r.text
