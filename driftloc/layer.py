@@ -7,7 +7,7 @@ arrays of shape ``(ny, nx)``; velocities are already rotated to east/north.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import xarray as xr
@@ -92,22 +92,7 @@ class Layer:
 
     def select_record(self, k: int) -> Layer:
         """A one-record layer holding record ``k`` (frozen field at that time)."""
-        return Layer(
-            lon=self.lon,
-            lat=self.lat,
-            x=self.x,
-            y=self.y,
-            dx=self.dx,
-            dy=self.dy,
-            u=self.u[k : k + 1],
-            v=self.v[k : k + 1],
-            land=self.land,
-            times=self.times[k : k + 1],
-            depth=self.depth,
-            projection=self.projection,
-            source=self.source,
-            attrs=self.attrs,
-        )
+        return replace(self, u=self.u[k : k + 1], v=self.v[k : k + 1], times=self.times[k : k + 1])
 
 
 def cell_sizes_from_positions(

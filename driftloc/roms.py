@@ -33,6 +33,7 @@ import os
 import re
 import warnings
 from collections.abc import Sequence
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
@@ -546,19 +547,6 @@ def read_series(paths: Sequence[str | os.PathLike[str]], depth: float = 0.0) -> 
     u = np.concatenate([lay.u for lay in layers])[order]
     v = np.concatenate([lay.v for lay in layers])[order]
     land = np.logical_or.reduce([lay.land for lay in layers])
-    return Layer(
-        lon=base.lon,
-        lat=base.lat,
-        x=base.x,
-        y=base.y,
-        dx=base.dx,
-        dy=base.dy,
-        u=u,
-        v=v,
-        land=land,
-        times=times[order],
-        depth=base.depth,
-        projection=base.projection,
-        source=";".join(lay.source for lay in layers),
-        attrs=base.attrs,
+    return replace(
+        base, u=u, v=v, land=land, times=times[order], source=";".join(lay.source for lay in layers)
     )
