@@ -301,6 +301,7 @@ class ExampleTrack:
     setting: str
     truth: SimulatedDrifter
     estimates: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]
+    travel_km: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -724,8 +725,10 @@ def run_evaluation(
     plan = _plan(cfg, regions)
     total = sum(p[4] for p in plan)
     records: list[RunRecord] = []
-    kept: dict[str, ExampleTrack] = {}
-    longest = str(max(cfg.steps))
+    # example map: of the drifters of the middle log length, the one whose true displacement is
+    # closest to the median displacement (a typical drifter, chosen without looking at errors)
+    candidates: dict[str, list[ExampleTrack]] = {}
+    middle = str(sorted(cfg.steps)[len(cfg.steps) // 2])
     t_start = time.perf_counter()
     with tqdm(total=total, disable=not progress, file=sys.stderr, unit="run", desc="evaluate", leave=True) as bar:
         for setting, exp, conf, n_steps, n_runs, cells in plan:
@@ -761,8 +764,10 @@ def run_evaluation(
                             mean_km=e.mean_km,
                         )
                     )
-                if examples and exp == "length" and conf == longest and run == 0:
-                    kept[setting] = ExampleTrack(setting=setting, truth=drifter, estimates=est)
+                if examples and exp == "length" and conf == middle:
+                    candidates.setdefault(setting, []).append(
+                        ExampleTrack(setting=setting, truth=drifter, estimates=est, travel_km=travel)
+                    )
                 bar.update(1)
     elapsed = time.perf_counter() - t_start
     info = {
@@ -788,7 +793,7 @@ def run_evaluation(
         records=tuple(records),
         regions=tuple(lab for lab, _ in regions),
         skipped_regions=tuple(skipped),
-        examples=tuple(kept.values()),
+        examples=tuple(_typical(c) for c in candidates.values()),
         elapsed_s=elapsed,
         grid=chain.grid,
         attractor_cells=np.flatnonzero(groups.attractor >= 0).astype(np.int64),
@@ -796,6 +801,12 @@ def run_evaluation(
     if report_dir is not None:
         report.write(report_dir)
     return report
+
+
+def _typical(cands: list[ExampleTrack]) -> ExampleTrack:
+    """The candidate whose true displacement is closest to the median (first on ties)."""
+    med = float(np.median([c.travel_km for c in cands]))
+    return min(cands, key=lambda c: abs(c.travel_km - med))
 
 
 def _off_support(chain: Chain, cells: NDArray[np.int64], start_record: int) -> float:
@@ -958,6 +969,19 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(lines)
 
 
+def bootstrap_interval(
+    values: NDArray[np.float64], level: float = 0.9, resamples: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the median of ``values`` (km); deterministic for a seed."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    meds = np.median(v[rng.integers(0, v.size, size=(resamples, v.size))], axis=1)
+    lo, hi = np.percentile(meds, [50 * (1 - level), 50 * (1 + level)])
+    return float(lo), float(hi)
+
+
 def _median(v: NDArray[np.float64]) -> float:
     return float(np.median(v)) if v.size else float("nan")
 
@@ -1009,6 +1033,22 @@ def _markdown(rep: EvaluationReport, image_dir: str | None) -> str:
             "last column: is the HMM's median lower at every length?",
             "",
             _table(["setting", *[f"{c} steps" for c in lengths], "HMM lower at every length"], rows),
+            "",
+        ]
+        rows = []
+        for s in rep.settings():
+            cells = []
+            for c in lengths:
+                a = rep.errors(s, "length", c, "hmm", "final_km")
+                b = rep.errors(s, "length", c, "dead_reckoning", "final_km")
+                lo, hi = bootstrap_interval(a - b)
+                cells.append(f"{_f(_median(a - b))} [{_f(lo)}, {_f(hi)}]")
+            rows.append([f"`{s}`", *cells])
+        out += [
+            "Paired median of (HMM − dead reckoning) final error, km, with a 90 % bootstrap interval "
+            "(2000 resamples of the drifters, fixed seed): negative = HMM closer.",
+            "",
+            _table(["setting", *[f"{c} steps" for c in lengths]], rows),
             "",
         ]
     if lengths:
@@ -1300,26 +1340,32 @@ def write_figures(rep: EvaluationReport, out_dir: Path) -> dict[str, Path]:
             plt.close(fig)
             files[f"{name}_{s}"] = p
     for ex in rep.examples:
-        fig, ax = plt.subplots(figsize=(5.5, 7))
+        fig, ax = plt.subplots(figsize=(6.5, 6.5))
         d = ex.truth
         g = rep.grid
         if g is not None:
             ax.scatter(g.lon, g.lat, s=5, color="#c6dbef", marker="s", lw=0, zorder=0, label="water cells")
-            if rep.attractor_cells is not None and rep.attractor_cells.size:
+            if rep.attractor_cells is not None and 0 < rep.attractor_cells.size <= 0.2 * g.n:
                 a = rep.attractor_cells
                 ax.scatter(
                     g.lon[a], g.lat[a], s=9, color="#6a3d9a", marker="s", lw=0, zorder=1, label="attractor cells"
                 )
-        ax.plot(d.lon, d.lat, "k-", lw=2.2, label="truth")
+        ax.plot(d.lon, d.lat, "k-", lw=2.0, label="truth", zorder=5)
         for m in [m for m in ("hmm", "dead_reckoning", "particle_filter", "hmm_end") if m in ex.estimates]:
             lon, lat = ex.estimates[m]
             ax.plot(lon, lat, "-", color=_COLOURS[m], lw=1.3, label=_LABELS[m])
         ax.plot(d.lon[0], d.lat[0], "o", color="gold", mec="k", ms=8, label="start")
         ax.plot(d.lon[-1], d.lat[-1], "s", color="lime", mec="k", ms=7, label="true end")
+        lons = np.concatenate([d.lon, *[ex.estimates[m][0] for m in ex.estimates]])
+        lats = np.concatenate([d.lat, *[ex.estimates[m][1] for m in ex.estimates]])
+        pad_lat = max(0.3 * float(np.ptp(lats)), 0.15)
+        pad_lon = max(0.3 * float(np.ptp(lons)), 0.2)
+        ax.set_xlim(float(lons.min()) - pad_lon, float(lons.max()) + pad_lon)
+        ax.set_ylim(float(lats.min()) - pad_lat, float(lats.max()) + pad_lat)
         ax.set_xlabel("longitude (°E)")
         ax.set_ylabel("latitude (°N)")
-        ax.set_title(f"{ex.setting}: {d.n_steps} steps", fontsize=10)
-        ax.set_aspect(1.0 / max(np.cos(np.deg2rad(float(np.mean(d.lat)))), 1e-3))
+        ax.set_title(f"{ex.setting}: {d.n_steps} steps, a typical drifter ({ex.travel_km:.0f} km)", fontsize=10)
+        ax.set_aspect(1.0 / max(np.cos(np.deg2rad(float(np.mean(d.lat)))), 1e-3), adjustable="datalim")
         ax.xaxis.set_major_locator(plt.MaxNLocator(4))
         ax.legend(fontsize=7, loc="best")
         fig.tight_layout()
