@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import json
 from functools import lru_cache
 from pathlib import Path
+from typing import Annotated, Literal
 
-from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 DEFAULT_DATABASE_URL = "sqlite:///./driftloc.db"
+
+#: a list read from one environment variable as comma-separated values (or a JSON list)
+CommaList = Annotated[list[str], NoDecode]
 
 
 class Settings(BaseSettings):
@@ -64,6 +69,60 @@ class Settings(BaseSettings):
         description="on `serve`, migrate and register the shipped sample model; "
         "default: only for SQLite",
     )
+
+    # -- zenoh gateway (service/gateway.py) ---------------------------------------------------
+    zenoh_mode: Literal["peer", "client", "router"] = Field(
+        "peer", description="zenoh session mode of the gateway"
+    )
+    zenoh_connect: CommaList = Field(
+        [], description="zenoh endpoints to connect to, e.g. tcp/zenoh-router:7447 (comma-separated)"
+    )
+    zenoh_listen: CommaList = Field(
+        [], description="zenoh endpoints to listen on, e.g. tcp/0.0.0.0:7447 (comma-separated)"
+    )
+    zenoh_scouting: bool = Field(
+        True, description="multicast and gossip scouting (turn off when every endpoint is configured)"
+    )
+    zenoh_config_file: Path | None = Field(
+        None, description="a zenoh JSON5 config file to start from (TLS, access control ...)"
+    )
+    gateway_id: str | None = Field(
+        None, description="name in the gateway's liveliness token (default: host name and process id)"
+    )
+    gateway_max_pending: int = Field(
+        64, ge=1, description="zenoh uploads queued or running at once; more are answered 503"
+    )
+
+    # -- jobs and rebuilds (service/jobs.py, worker.py, rebuild.py, watch.py) -----------------
+    forecast_dir: Path = Field(
+        Path("./forecasts"), description="ROMS forecasts; relative paths given to rebuilds resolve here"
+    )
+    rebuild_depths: Annotated[list[float], NoDecode] = Field(
+        [0.0], description="depths (m, positive down) a rebuild builds by default (comma-separated)"
+    )
+    rebuild_dt_s: float = Field(43200.0, gt=0, description="model time step (s) of rebuilds by default")
+    rebuild_validity_s: float = Field(
+        86400.0, ge=0, description="seconds after a forecast's last record its model stays valid"
+    )
+    job_lease_s: float = Field(
+        120.0, gt=0, description="a running job whose worker sent no heartbeat for this long is retried"
+    )
+    job_poll_s: float = Field(5.0, gt=0, description="how often an idle worker looks for jobs")
+    job_max_attempts: int = Field(3, ge=1, description="attempts of a job before it is failed")
+    dask_scheduler: str | None = Field(
+        None, description="tcp://HOST:PORT of a Dask scheduler for builds (default: a LocalCluster)"
+    )
+    dask_workers: int | None = Field(None, ge=1, description="LocalCluster worker processes (default: CPUs)")
+
+    @field_validator("zenoh_connect", "zenoh_listen", "rebuild_depths", mode="before")
+    @classmethod
+    def _split_commas(cls, value: object) -> object:
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                return json.loads(text)
+            return [part.strip() for part in text.split(",") if part.strip()]
+        return value
 
     @property
     def is_sqlite(self) -> bool:
