@@ -884,8 +884,10 @@ class _Summaries:
 
 
 def _normalise_rows(block: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Scale each row of a 2-D array to sum 1 (rows of zeros stay zero), in place."""
     s = block.sum(axis=1, keepdims=True)
-    return block / np.where(s > 0, s, 1.0)
+    block /= np.where(s > 0, s, 1.0)
+    return block
 
 
 def forward_backward(
@@ -977,10 +979,12 @@ def forward_backward(
         out = np.empty((m + 1, n), dtype=np.float64)
         out[m] = beta_next
         bwd(out, alphas, obs[s:e], blk[s:e], ptr_b, code_b, p_b, qt, scales[s:e])
-        gam = _normalise_rows(alphas * out[:m])
+        beta_next = out[0].copy()
+        np.multiply(alphas, out[:m], out=alphas)  # posterior marginals, in place
+        del out
+        gam = _normalise_rows(alphas)
         for i in range(m):
             summ.add(s + i, gam[i])
-        beta_next = out[0].copy()
     return Posterior(
         log_likelihood=log_lik, level=level, map_cells=summ.map_cells, map_prob=summ.map_prob,
         path_prob=summ.path_prob, credible_cells=summ.cred_n, credible_area_km2=summ.cred_area,
