@@ -90,6 +90,28 @@ def parse_upload(raw: bytes | str, max_steps: int) -> CompassLog:
         raise InvalidRequest.from_errors(exc.errors(include_url=False), prefix="body") from exc
 
 
+def ingest_upload(
+    session: Session,
+    registry: ModelRegistry,
+    drifter_id: str,
+    raw: bytes,
+    *,
+    max_steps: int,
+    options: IngestOptions = IngestOptions(),
+    api_key: str | None = None,
+) -> IngestResult:
+    """Parse an uploaded JSON log and :func:`ingest_log` it: what a gateway calls with the bytes
+    it received (stored verbatim as ``raw``).
+
+    ``api_key`` is the credential the upload carried (a zenoh attachment or payload envelope;
+    HTTP has its ``Authorization`` header): the seam for access control (issue 6), which checks
+    it here; until then it is accepted unchecked.
+    """
+    compass_log = parse_upload(raw, max_steps)
+    return ingest_log(session, registry, drifter_id, compass_log,
+                      raw=raw.decode("utf-8", "replace"), options=options)
+
+
 def check_drifter_id(drifter_id: str) -> None:
     if not (0 < len(drifter_id) <= LOG_ID_MAX_LENGTH and _ID_RE.match(drifter_id)):
         raise InvalidInput(

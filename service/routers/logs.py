@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 from service import fleet, tracks
 from service.deps import Services, ServicesDep, SessionDep, require
 from service.errors import problem_responses
-from service.ingest import IngestResult, ingest_log, parse_upload
+from service.ingest import IngestResult, ingest_upload
 from service.pagination import page
 from service.routers.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, LogIdPath
 from service.schemas import LogDetail, LogOut, Page, TrackFeature
@@ -30,9 +30,8 @@ _LOG_BODY: dict[str, Any] = {
 
 
 def _ingest(services: Services, session: Session, drifter_id: str, raw: bytes) -> IngestResult:
-    log = parse_upload(raw, services.settings.max_log_steps)
-    return ingest_log(session, services.registry, drifter_id, log,
-                      raw=raw.decode("utf-8", "replace"), options=services.ingest_options)
+    return ingest_upload(session, services.registry, drifter_id, raw,
+                         max_steps=services.settings.max_log_steps, options=services.ingest_options)
 
 
 @router.post(
