@@ -262,3 +262,38 @@ class TrackFeature(BaseModel):
     type: Literal["Feature"] = "Feature"
     geometry: TrackGeometry | None
     properties: TrackProperties
+
+
+class RegionProperties(BaseModel):
+    label: str = Field(description="B_i (attractor), B(j) (domain), B(i,j,...) (boundary) or excluded")
+    kind: Literal["attractor", "domain", "boundary", "excluded"] = Field(
+        description="excluded: land and the littoral band (the model's coastline)"
+    )
+    cells: int = Field(description="grid points in the region")
+    domiciles: list[str] = Field(description="attractors the region's cells may end in")
+    absorption: dict[str, float] = Field(
+        description="mean probability of ending in each attractor over the region's cells (empty for excluded)"
+    )
+
+
+class RegionGeometry(BaseModel):
+    type: Literal["MultiPolygon"] = "MultiPolygon"
+    coordinates: list[list[list[list[float]]]] = Field(description="polygons of [lon, lat] rings (RFC 7946)")
+
+
+class RegionFeature(BaseModel):
+    type: Literal["Feature"] = "Feature"
+    id: str
+    geometry: RegionGeometry
+    properties: RegionProperties
+
+
+class RegionCollection(BaseModel):
+    """A model's flow regions as an RFC 7946 FeatureCollection: one MultiPolygon per region, the
+    union of its cells (cell edges halfway between the grid's rho points)."""
+
+    type: Literal["FeatureCollection"] = "FeatureCollection"
+    model_id: str
+    bbox: tuple[float, float, float, float] = Field(description="lon_min, lat_min, lon_max, lat_max of the grid")
+    attractors: list[str] = Field(description="attractor labels, the keys of absorption")
+    features: list[RegionFeature]

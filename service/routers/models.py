@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request, Response
 
+from service import regions
 from service.deps import ServicesDep, SessionDep, require
 from service.errors import problem_responses
 from service.pagination import page
 from service.routers.params import DEFAULT_PAGE, Cursor, Limit, ModelIdPath
-from service.schemas import ModelDetail, ModelOut, Page, RegisterModel
+from service.schemas import ModelDetail, ModelOut, Page, RegionCollection, RegisterModel
+from service.tracks import GEOJSON_MEDIA_TYPE, GeoJSONResponse
 
 router = APIRouter(tags=["models"])
 
@@ -33,6 +35,22 @@ def get_model(model_id: ModelIdPath, session: SessionDep, services: ServicesDep)
     """One model with its attractor summary."""
     record = services.registry.get(session, model_id)
     return ModelDetail.from_record(record, loaded=services.registry.is_loaded(record))
+
+
+@router.get(
+    "/models/{model_id}/regions",
+    response_class=GeoJSONResponse,
+    response_model=RegionCollection,
+    responses=problem_responses(404, 422, 503),
+    dependencies=[Depends(require("operator", "admin"))],
+)
+def get_model_regions(model_id: ModelIdPath, session: SessionDep, services: ServicesDep) -> Response:
+    """The model's attractors, domains of attraction, boundary regions and excluded cells (land
+    and littoral band) as GeoJSON MultiPolygons, for drawing a map without outside tiles."""
+    record = services.registry.get(session, model_id)
+    body = regions.regions_json(services.registry.load(record).model)
+    return Response(body, media_type=GEOJSON_MEDIA_TYPE,
+                    headers={"ETag": f'"{record.checksum}"', "Cache-Control": "private, max-age=3600"})
 
 
 @router.post(
