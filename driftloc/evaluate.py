@@ -1365,7 +1365,7 @@ def write_figures(rep: EvaluationReport, out_dir: Path) -> dict[str, Path]:
         ax.set_xlabel("longitude (°E)")
         ax.set_ylabel("latitude (°N)")
         ax.set_title(f"{ex.setting}: {d.n_steps} steps, a typical drifter ({ex.travel_km:.0f} km)", fontsize=10)
-        ax.set_aspect(1.0 / max(np.cos(np.deg2rad(float(np.mean(d.lat)))), 1e-3), adjustable="datalim")
+        ax.set_aspect(1.0 / max(np.cos(np.deg2rad(float(np.mean(d.lat)))), 1e-3), adjustable="box")
         ax.xaxis.set_major_locator(plt.MaxNLocator(4))
         ax.legend(fontsize=7, loc="best")
         fig.tight_layout()
