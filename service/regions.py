@@ -1,21 +1,15 @@
-"""A model's flow regions as GeoJSON: one MultiPolygon per attractor, domain of attraction and
-boundary region, and one for the excluded cells (land and littoral band: the coastline).
-
-Cells are the quadrilaterals around the ROMS rho points; a corner is the mean of the four
-centres around it. Excluded points have no stored position, so their centres are extrapolated
-from the neighbouring water cells (or, away from water, from a bilinear fit of the grid), which
-keeps every corner a water cell touches exact to the grid's own geometry. Each region is the
-union of its cells, traced as rings along the cell edges in grid-index space (exteriors counter-
-clockwise, holes clockwise, RFC 7946) and only then mapped to longitude and latitude, so
-neighbouring regions share their vertices exactly and no polygon overlaps another.
-"""
+"""A model's flow regions as GeoJSON, for clients that draw maps without outside tiles: one
+MultiPolygon per attractor, domain of attraction and boundary region plus one for the excluded
+points (land and littoral band: the coastline), and every water cell as a Polygon with its
+absorption probabilities. Geometry from :mod:`service.gridgeometry`; rendered once per loaded
+model."""
 
 from __future__ import annotations
 
 import json
 import threading
 import weakref
-from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,207 +20,11 @@ from numpy.typing import NDArray
 from driftloc.analysis import Groups
 from driftloc.cells import CellGrid
 from driftloc.model import Model
+from service.gridgeometry import Ring, corner_lonlat, mirrored, outline
 
 #: decimal places of the coordinates (1e-6 degrees is about 0.1 m)
 COORD_DECIMALS = 6
 EXCLUDED = "excluded"
-
-#: direction of a directed cell edge as (d_row, d_col): east, north, west, south
-_STEPS = np.array([(0, 1), (1, 0), (0, -1), (-1, 0)], dtype=np.int64)
-
-Ring = NDArray[np.int64]  #: (k + 1, 2) closed ring of (row, col) corner indices
-
-
-# ------------------------------------------------------------------------------ cell corners
-
-
-def _bilinear_fit(grid: CellGrid, values: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(ny, nx)`` least-squares fit ``a + b*row + c*col + d*row*col`` of the water cells'
-    ``values``, evaluated at every point."""
-    ny, nx = grid.shape
-    design = np.column_stack([np.ones(grid.n), grid.iy, grid.ix, grid.iy * grid.ix]).astype(np.float64)
-    coef, *_ = np.linalg.lstsq(design, values, rcond=None)
-    rows, cols = np.mgrid[0:ny, 0:nx].astype(np.float64)
-    return coef[0] + coef[1] * rows + coef[2] * cols + coef[3] * rows * cols
-
-
-def _extrapolate_next_to_water(
-    known: NDArray[np.bool_], full: NDArray[np.float64], fitted: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Excluded points next to water: the mean over their water neighbours ``a`` of ``a`` plus
-    one grid step, the step taken from the water cell beyond ``a`` where there is one, else from
-    the fit."""
-    ny, nx = known.shape
-    total = np.zeros_like(full)
-    count = np.zeros(full.shape, dtype=np.int64)
-    pad = 2
-    k = np.pad(known, pad, constant_values=False)
-    f = np.pad(full, pad, mode="edge")
-    g = np.pad(fitted, pad, mode="edge")
-    core = (slice(pad, pad + ny), slice(pad, pad + nx))
-    for dr, dc in _STEPS:
-        one = (slice(pad + dr, pad + dr + ny), slice(pad + dc, pad + dc + nx))
-        two = (slice(pad + 2 * dr, pad + 2 * dr + ny), slice(pad + 2 * dc, pad + 2 * dc + nx))
-        use = ~known & k[one]
-        step = np.where(k[two], f[one] - f[two], g[core] - g[one])
-        total += np.where(use, f[one] + step, 0.0)
-        count += use
-    out = full.copy()
-    near = count > 0
-    out[near] = total[near] / count[near]
-    return out
-
-
-def full_centres(grid: CellGrid) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(ny, nx)`` x and y (metres on the grid's projection) of every rho point, water cells as
-    stored and excluded points estimated."""
-    known = grid.id_map >= 0
-    out = []
-    for values in (grid.x, grid.y):
-        fitted = _bilinear_fit(grid, values)
-        full = fitted.copy()
-        full.ravel()[grid.index] = values
-        out.append(_extrapolate_next_to_water(known, full, fitted))
-    return out[0], out[1]
-
-
-def _pad_linear(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``a`` with one more row and column on each side, linearly extrapolated."""
-    a = np.vstack([2 * a[:1] - a[1:2], a, 2 * a[-1:] - a[-2:-1]]) if a.shape[0] > 1 else np.vstack([a, a, a])
-    return (
-        np.hstack([2 * a[:, :1] - a[:, 1:2], a, 2 * a[:, -1:] - a[:, -2:-1]])
-        if a.shape[1] > 1
-        else np.hstack([a, a, a])
-    )
-
-
-def corner_lonlat(grid: CellGrid) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(ny + 1, nx + 1)`` longitude and latitude of the cell corners: corner ``(r, c)`` lies
-    between the centres ``(r - 1 .. r, c - 1 .. c)``."""
-    corners = []
-    for centres in full_centres(grid):
-        p = _pad_linear(centres)
-        corners.append((p[:-1, :-1] + p[:-1, 1:] + p[1:, :-1] + p[1:, 1:]) / 4.0)
-    return grid.projection.inverse(corners[0], corners[1])
-
-
-# ------------------------------------------------------------------------------ outlines
-
-
-def _boundary_edges(mask: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Directed edges between cells in ``mask`` and cells outside it (or off the grid), the
-    region on their left: start corners ``(E, 2)`` as (row, col) and directions ``(E,)``."""
-    p = np.pad(mask, 1, constant_values=False)
-    inside = p[1:-1, 1:-1]
-    starts, dirs = [], []
-    # east along the bottom, north along the right, west along the top, south along the left
-    for d, (neighbour, offset) in enumerate(
-        ((p[:-2, 1:-1], (0, 0)), (p[1:-1, 2:], (0, 1)), (p[2:, 1:-1], (1, 1)), (p[1:-1, :-2], (1, 0)))
-    ):
-        r, c = np.nonzero(inside & ~neighbour)
-        starts.append(np.column_stack([r + offset[0], c + offset[1]]))
-        dirs.append(np.full(r.size, d, dtype=np.int64))
-    return np.concatenate(starts).astype(np.int64), np.concatenate(dirs)
-
-
-def _leftmost(heading: int, free: list[int], dirs: NDArray[np.int64]) -> int:
-    """Of the edges leaving a corner, the one turning most to the left of ``heading``."""
-    preference = [(heading + t) % 4 for t in (1, 0, 3)]  # left, straight on, right
-    return min(free, key=lambda f: preference.index(int(dirs[f])))
-
-
-def _split_at_repeats(walk: list[int]) -> list[list[int]]:
-    """A closed walk of vertices (the start not repeated at the end) as simple loops, cut
-    wherever it passes a vertex a second time."""
-    loops: list[list[int]] = []
-    stack: list[int] = []
-    seen: dict[int, int] = {}
-    for v in walk:
-        if v in seen:
-            i = seen[v]
-            loops.append(stack[i:])
-            for u in stack[i + 1 :]:
-                del seen[u]
-            del stack[i + 1 :]
-        else:
-            seen[v] = len(stack)
-            stack.append(v)
-    loops.append(stack)
-    return loops
-
-
-def trace_rings(mask: NDArray[np.bool_]) -> list[Ring]:
-    """Simple closed rings around the cells of ``mask``, the region on the left of each: the
-    boundary edges chained (turning left where two cells touch only at a corner), then cut where
-    a walk passes a corner twice (a hole touching the outside there becomes a hole ring)."""
-    starts, dirs = _boundary_edges(mask)
-    ends = starts + _STEPS[dirs]
-    width = mask.shape[1] + 1
-    start_key = (starts[:, 0] * width + starts[:, 1]).tolist()
-    end_key = (ends[:, 0] * width + ends[:, 1]).tolist()
-    outgoing: dict[int, list[int]] = defaultdict(list)
-    for e, k in enumerate(start_key):
-        outgoing[k].append(e)
-    used = np.zeros(len(dirs), dtype=bool)
-    rings: list[Ring] = []
-    for first in range(len(dirs)):
-        if used[first]:
-            continue
-        walk = [start_key[first]]
-        used[first] = True
-        e = first
-        while True:
-            free = [f for f in outgoing[end_key[e]] if not used[f]]
-            if not free:
-                break  # back at the start
-            e = free[0] if len(free) == 1 else _leftmost(int(dirs[e]), free, dirs)
-            used[e] = True
-            walk.append(start_key[e])
-        for loop in _split_at_repeats(walk):
-            rows, cols = np.divmod(np.asarray(loop + loop[:1], dtype=np.int64), width)
-            rings.append(np.column_stack([rows, cols]))
-    return rings
-
-
-def signed_area(ring: NDArray[np.float64] | Ring) -> float:
-    """Shoelace area of a closed ring of (row, col) points; positive counter-clockwise in
-    (col, row) = (x, y)."""
-    y, x = ring[:, 0].astype(np.float64), ring[:, 1].astype(np.float64)
-    return float(np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]) / 2.0)
-
-
-def contains(ring: Ring, point: tuple[float, float]) -> bool:
-    """Whether ``point`` (row, col), not on the ring, lies inside it (even-odd rule)."""
-    y, x = point
-    ry, rx = ring[:-1, 0].astype(np.float64), ring[:-1, 1].astype(np.float64)
-    ny, nx = ring[1:, 0].astype(np.float64), ring[1:, 1].astype(np.float64)
-    crosses = (ry > y) != (ny > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        at = rx + (y - ry) * (nx - rx) / (ny - ry)
-    return bool(np.count_nonzero(crosses & (x < at)) % 2)
-
-
-def _inside_point(hole: Ring) -> tuple[float, float]:
-    """Centre of the cell just outside the region along the hole's first edge (inside the hole)."""
-    (r0, c0), (r1, c1) = hole[0], hole[1]
-    dr, dc = r1 - r0, c1 - c0
-    return (r0 + r1) / 2.0 - dc / 2.0, (c0 + c1) / 2.0 + dr / 2.0
-
-
-def outline(mask: NDArray[np.bool_]) -> list[list[Ring]]:
-    """Polygons ``[exterior, *holes]`` whose union is the cells of ``mask``, in corner-index
-    space; each hole goes to the smallest exterior around it."""
-    rings = trace_rings(mask)
-    areas = [signed_area(r) for r in rings]
-    shells = sorted((i for i, a in enumerate(areas) if a > 0), key=lambda i: areas[i])
-    polygons: dict[int, list[Ring]] = {i: [rings[i]] for i in shells}
-    for i, a in enumerate(areas):
-        if a < 0:
-            point = _inside_point(rings[i])
-            owner = next((s for s in shells if contains(rings[s], point)), None)
-            if owner is not None:
-                polygons[owner].append(rings[i])
-    return [polygons[i] for i in sorted(polygons)]
 
 
 # ------------------------------------------------------------------------------ regions
@@ -273,21 +71,12 @@ def _to_lonlat(ring: Ring, lon: NDArray[np.float64], lat: NDArray[np.float64], f
     return np.round(pts, COORD_DECIMALS).tolist()
 
 
-def _mirrored(lon: NDArray[np.float64], lat: NDArray[np.float64]) -> bool:
-    """Whether index-space counter-clockwise is clockwise on the map (a mirrored grid)."""
-    outer = np.array(
-        [(0, 0), (0, lon.shape[1] - 1), (lon.shape[0] - 1, lon.shape[1] - 1), (lon.shape[0] - 1, 0), (0, 0)]
-    )
-    xy = np.column_stack([lat[outer[:, 0], outer[:, 1]], lon[outer[:, 0], outer[:, 1]]])
-    return signed_area(xy) < 0
-
-
 def regions_geojson(model: Model) -> dict[str, Any]:
     """The model's regions as a GeoJSON FeatureCollection (one MultiPolygon Feature per region
     with ``label``, ``kind``, ``cells``, ``domiciles`` and mean ``absorption`` by attractor)."""
     grid, groups = model.chain.grid, model.groups
     lon, lat = corner_lonlat(grid)
-    flip = _mirrored(lon, lat)
+    flip = mirrored(lon, lat)
     features = []
     for region in regions_of(grid, groups):
         polygons = [[_to_lonlat(ring, lon, lat, flip) for ring in polygon] for polygon in outline(region.mask)]
@@ -314,19 +103,74 @@ def regions_geojson(model: Model) -> dict[str, Any]:
     }
 
 
+def cells_geojson(model: Model) -> dict[str, Any]:
+    """Every water cell as a GeoJSON Polygon Feature (``id`` the cell id) with its ``label``,
+    ``kind``, ``absorption`` (the attractors it may end in, with their probabilities) and expected
+    ``time_to_absorption`` in steps."""
+    grid, groups = model.chain.grid, model.groups
+    lon, lat = corner_lonlat(grid)
+    r, c = grid.iy, grid.ix
+    rows = np.stack([r, r, r + 1, r + 1, r], axis=1)  # counter-clockwise in (col, row)
+    cols = np.stack([c, c + 1, c + 1, c, c], axis=1)
+    rings = np.round(np.stack([lon[rows, cols], lat[rows, cols]], axis=-1), COORD_DECIMALS)
+    if mirrored(lon, lat):
+        rings = rings[:, ::-1]
+    absorption = sp.csr_matrix(groups.absorption) if groups.absorption is not None else None
+    ttl = groups.time_to_absorption
+    features = []
+    for cell, ring in enumerate(rings.tolist()):
+        if absorption is not None:
+            lo, hi = absorption.indptr[cell], absorption.indptr[cell + 1]
+            probs = {
+                f"B_{a + 1}": round(float(v), 6)
+                for a, v in zip(absorption.indices[lo:hi], absorption.data[lo:hi], strict=True)
+            }
+        else:
+            probs = {}
+        features.append(
+            {
+                "type": "Feature",
+                "id": cell,
+                "geometry": {"type": "Polygon", "coordinates": [ring]},
+                "properties": {
+                    "label": groups.label_of(cell),
+                    "kind": groups.kind_of(cell),
+                    "absorption": probs,
+                    "time_to_absorption": None if ttl is None else round(float(ttl[cell]), 3),
+                },
+            }
+        )
+    return {
+        "type": "FeatureCollection",
+        "model_id": model.meta.model_id,
+        "attractors": [f"B_{a + 1}" for a in range(groups.n_attractors)],
+        "features": features,
+    }
+
+
 # ------------------------------------------------------------------------------ cache
 
-_rendered: weakref.WeakKeyDictionary[Model, bytes] = weakref.WeakKeyDictionary()
+_rendered: weakref.WeakKeyDictionary[Model, dict[str, bytes]] = weakref.WeakKeyDictionary()
 _lock = threading.Lock()
 
 
-def regions_json(model: Model) -> bytes:
-    """:func:`regions_geojson` serialised, computed once per loaded model (kept while the model
-    stays in the service's model cache)."""
+def _cached(model: Model, build: Callable[[Model], dict[str, Any]]) -> bytes:
+    """``build(model)`` serialised, once per loaded model (kept while the model stays in the
+    service's model cache)."""
     with _lock:
-        hit = _rendered.get(model)
+        hit = _rendered.get(model, {}).get(build.__name__)
     if hit is None:
-        hit = json.dumps(regions_geojson(model), separators=(",", ":")).encode()
+        hit = json.dumps(build(model), separators=(",", ":")).encode()
         with _lock:
-            _rendered[model] = hit
+            _rendered.setdefault(model, {})[build.__name__] = hit
     return hit
+
+
+def regions_json(model: Model) -> bytes:
+    """:func:`regions_geojson` as JSON bytes (cached)."""
+    return _cached(model, regions_geojson)
+
+
+def cells_json(model: Model) -> bytes:
+    """:func:`cells_geojson` as JSON bytes (cached)."""
+    return _cached(model, cells_geojson)

@@ -297,3 +297,31 @@ class RegionCollection(BaseModel):
     bbox: tuple[float, float, float, float] = Field(description="lon_min, lat_min, lon_max, lat_max of the grid")
     attractors: list[str] = Field(description="attractor labels, the keys of absorption")
     features: list[RegionFeature]
+
+
+class CellProperties(BaseModel):
+    label: str = Field(description="region label of the cell")
+    kind: Literal["attractor", "domain", "boundary"]
+    absorption: dict[str, float] = Field(description="probability of ending in each attractor it may reach")
+    time_to_absorption: float | None = Field(description="expected steps before reaching an attractor")
+
+
+class CellGeometry(BaseModel):
+    type: Literal["Polygon"] = "Polygon"
+    coordinates: list[list[list[float]]] = Field(description="the cell's [lon, lat] corners, closed")
+
+
+class CellFeature(BaseModel):
+    type: Literal["Feature"] = "Feature"
+    id: int = Field(description="cell id in the model")
+    geometry: CellGeometry
+    properties: CellProperties
+
+
+class CellCollection(BaseModel):
+    """Every water cell of a model as an RFC 7946 Polygon Feature."""
+
+    type: Literal["FeatureCollection"] = "FeatureCollection"
+    model_id: str
+    attractors: list[str]
+    features: list[CellFeature]

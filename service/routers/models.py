@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Request, Response
+from collections.abc import Callable
 
+from fastapi import APIRouter, Depends, Request, Response
+from sqlalchemy.orm import Session
+
+from driftloc.model import Model
 from service import regions
-from service.deps import ServicesDep, SessionDep, require
+from service.deps import Services, ServicesDep, SessionDep, require
 from service.errors import problem_responses
 from service.pagination import page
 from service.routers.params import DEFAULT_PAGE, Cursor, Limit, ModelIdPath
-from service.schemas import ModelDetail, ModelOut, Page, RegionCollection, RegisterModel
+from service.schemas import CellCollection, ModelDetail, ModelOut, Page, RegionCollection, RegisterModel
 from service.tracks import GEOJSON_MEDIA_TYPE, GeoJSONResponse
 
 router = APIRouter(tags=["models"])
@@ -37,20 +41,33 @@ def get_model(model_id: ModelIdPath, session: SessionDep, services: ServicesDep)
     return ModelDetail.from_record(record, loaded=services.registry.is_loaded(record))
 
 
-@router.get(
-    "/models/{model_id}/regions",
-    response_class=GeoJSONResponse,
-    response_model=RegionCollection,
-    responses=problem_responses(404, 422, 503),
-    dependencies=[Depends(require("operator", "admin"))],
-)
+_GEOJSON = {
+    "response_class": GeoJSONResponse,
+    "responses": problem_responses(404, 422, 503),
+    "dependencies": [Depends(require("operator", "admin"))],
+}
+
+
+def _model_geojson(
+    model_id: str, session: Session, services: Services, render: Callable[[Model], bytes]
+) -> Response:
+    record = services.registry.get(session, model_id)
+    body = render(services.registry.load(record).model)
+    return Response(body, media_type=GEOJSON_MEDIA_TYPE,
+                    headers={"ETag": f'"{record.checksum}"', "Cache-Control": "private, max-age=3600"})
+
+
+@router.get("/models/{model_id}/regions", response_model=RegionCollection, **_GEOJSON)
 def get_model_regions(model_id: ModelIdPath, session: SessionDep, services: ServicesDep) -> Response:
     """The model's attractors, domains of attraction, boundary regions and excluded cells (land
     and littoral band) as GeoJSON MultiPolygons, for drawing a map without outside tiles."""
-    record = services.registry.get(session, model_id)
-    body = regions.regions_json(services.registry.load(record).model)
-    return Response(body, media_type=GEOJSON_MEDIA_TYPE,
-                    headers={"ETag": f'"{record.checksum}"', "Cache-Control": "private, max-age=3600"})
+    return _model_geojson(model_id, session, services, regions.regions_json)
+
+
+@router.get("/models/{model_id}/cells", response_model=CellCollection, **_GEOJSON)
+def get_model_cells(model_id: ModelIdPath, session: SessionDep, services: ServicesDep) -> Response:
+    """Every water cell as a GeoJSON Polygon with its region and absorption probabilities."""
+    return _model_geojson(model_id, session, services, regions.cells_json)
 
 
 @router.post(

@@ -12,7 +12,7 @@ from matplotlib.path import Path as MplPath
 
 from driftloc.cells import CellGrid
 from driftloc.geo import LocalProjection
-from service.regions import corner_lonlat, outline, signed_area
+from service.gridgeometry import corner_lonlat, outline, signed_area
 
 
 def covered(polygons: list[list[np.ndarray]], points: np.ndarray) -> np.ndarray:
@@ -129,3 +129,26 @@ async def test_regions_of_an_unknown_model_are_404(client):
     r = await client.get("/models/no-such-model/regions")
     assert r.status_code == 404
     assert r.headers["content-type"].startswith("application/problem+json")
+
+
+@pytest.mark.anyio
+async def test_cells_are_the_grid_quadrilaterals_with_their_absorption(client, sample_model):
+    r = await client.get(f"/models/{sample_model.meta.model_id}/cells")
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"].startswith("application/geo+json")
+    doc = r.json()
+    grid, groups = sample_model.chain.grid, sample_model.groups
+    assert [f["id"] for f in doc["features"]] == list(range(grid.n))
+    dense = groups.absorption.toarray()
+    for cell in (0, grid.n // 2, grid.n - 1):
+        feature = doc["features"][cell]
+        ring = np.asarray(feature["geometry"]["coordinates"][0])
+        assert ring.shape == (5, 2) and (ring[0] == ring[-1]).all()
+        assert signed_area(ring[:, ::-1]) > 0
+        assert MplPath(ring).contains_point((grid.lon[cell], grid.lat[cell]))
+        props = feature["properties"]
+        assert props["label"] == groups.label_of(cell) and props["kind"] == groups.kind_of(cell)
+        expected = {f"B_{a + 1}": p for a, p in enumerate(dense[cell]) if p > 0}
+        assert props["absorption"] == pytest.approx(expected, abs=1e-6)
+    r = await client.get("/models/no-such-model/cells")
+    assert r.status_code == 404
