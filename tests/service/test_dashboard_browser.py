@@ -1,0 +1,176 @@
+"""The dashboard end to end in headless Chromium: the real service on 127.0.0.1 (a subprocess, a
+scratch SQLite database), a simulated log posted over HTTP, the page loaded and clicked.
+
+Needs Debian's ``chromium`` (``apt-get install chromium chromium-driver``) and the ``playwright``
+Python package (its own browser downloads are never used); skips without them.
+``DRIFTLOC_DASHBOARD_SCREENSHOT=path`` also writes the screenshot there (docs/img/dashboard.png).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from service.localserver import LocalService, running_service, scratch_database
+
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-sync",
+    "--disable-quic",
+]
+VIEWPORT = {"width": 1400, "height": 860}
+TIMEOUT_MS = 30_000
+
+
+def chromium_path() -> str | None:
+    candidates = [os.environ.get("DRIFTLOC_CHROMIUM"), shutil.which("chromium"), "/usr/bin/chromium"]
+    return next((c for c in candidates if c and Path(c).is_file() and os.access(c, os.X_OK)), None)
+
+
+@pytest.fixture(scope="module")
+def browser_context(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    executable = chromium_path()
+    if executable is None:
+        pytest.skip("Chromium not found (apt-get install chromium chromium-driver, or set DRIFTLOC_CHROMIUM)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright Python package is not installed")
+    with sync_api.sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(
+            str(tmp_path_factory.mktemp("chromium-profile")),
+            executable_path=executable,
+            headless=True,
+            args=CHROMIUM_ARGS,
+            viewport=VIEWPORT,
+        )
+        try:
+            yield context
+        finally:
+            context.close()
+
+
+@pytest.fixture(scope="module")
+def live_service(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalService]:
+    """The service as operators run it; the sample model already built by the ``app`` fixture."""
+    tmp = tmp_path_factory.mktemp("dashboard")
+    with scratch_database(None, tmp) as url:
+        env = {
+            **os.environ,
+            "DRIFTLOC_DATABASE_URL": url,
+            "DRIFTLOC_MODEL_DIR": str(settings.model_dir),
+            "DRIFTLOC_BOOTSTRAP_SAMPLE": "true",
+        }
+        with running_service(env, cwd=tmp) as service:
+            yield service
+
+
+def save_screenshot(page: Any, path: Path) -> None:
+    """Save under the test's tmp dir, and also into ``$DRIFTLOC_DASHBOARD_SCREENSHOT``'s folder
+    (same file name) when that variable is set."""
+    page.screenshot(path=str(path))
+    assert path.stat().st_size > 10_000
+    if target := os.environ.get("DRIFTLOC_DASHBOARD_SCREENSHOT"):
+        shutil.copyfile(path, Path(target).with_name(path.name))
+
+
+def cells_of(base: str, posted: dict[str, Any]) -> list[dict[str, Any]]:
+    return httpx.get(f"{base}/models/{posted['model_id']}/cells", timeout=30).json()["features"]
+
+
+def test_dashboard_shows_the_fleet_and_a_drifters_panel(browser_context, live_service, make_log, tmp_path):
+    base = live_service.base_url
+    drifter = "drifter-7"
+    log = make_log(7, steps=40)
+    r = httpx.post(f"{base}/drifters/{drifter}/logs", json=log.model_dump(mode="json"), timeout=60)
+    assert r.status_code == 201, r.text
+    posted = r.json()
+    second = make_log(8, steps=25, log_id="dive-2")
+    assert (
+        httpx.post(f"{base}/drifters/glider-3/logs", json=second.model_dump(mode="json"), timeout=60).status_code == 201
+    )
+    track = httpx.get(f"{base}/drifters/{drifter}/track").json()
+
+    page = browser_context.new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    errors: list[str] = []
+    outside: list[str] = []
+    api_headers: list[dict[str, str]] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.on("console", lambda msg: errors.append(msg.text) if msg.type == "error" else None)
+    page.on("request", lambda req: api_headers.append(req.headers) if "/drifters" in req.url else None)
+
+    def only_loopback(route: Any) -> None:
+        if route.request.url.startswith(base):
+            route.continue_()
+        else:
+            outside.append(route.request.url)
+            route.abort()
+
+    page.route("**/*", only_loopback)
+    page.goto(f"{base}/")
+    page.wait_for_selector('body[data-state="ready"]')
+
+    # the model's regions, the coastline (excluded cells) among them
+    regions = httpx.get(f"{base}/models/{posted['model_id']}/regions").json()
+    labels = page.eval_on_selector_all('[data-role="region"]', "els => els.map(e => e.dataset.label)")
+    assert labels == [f["properties"]["label"] for f in regions["features"]] and "excluded" in labels
+
+    # the drifter's marker, track (one segment per step) and credible region
+    marker = page.locator(f'[data-role="marker"][data-drifter-id="{drifter}"]')
+    assert marker.is_visible()
+    line = page.locator(f'[data-role="track"][data-drifter-id="{drifter}"]')
+    assert line.get_attribute("data-points") == str(len(track["properties"]["datetimes"])) == "41"
+    assert line.locator("line.segment").count() == 40
+    assert page.locator(f'[data-role="credible"][data-drifter-id="{drifter}"]').count() == 1
+    assert page.locator('[data-role="marker"]').count() == 2
+
+    marker.click()
+    panel = page.locator(f'#panel[data-state="ready"][data-drifter-id="{drifter}"]')
+    panel.wait_for()
+    assert panel.locator(f'tr[data-log-id="{log.log_id}"]').count() == 1
+    assert panel.locator('[data-field="region"]').inner_text().startswith(posted["region"]["label"])
+    for label, p in posted["region"]["absorption"].items():
+        assert panel.locator(f'[data-attractor="{label}"]').inner_text().endswith(f"{100 * p:.1f} %")
+    assert panel.locator('[data-field="cursor-time"]').inner_text() == track["properties"]["datetimes"][-1].replace(
+        "T", " "
+    )
+
+    # the time slider moves the cursor and its credible region along the track
+    page.locator("#time-slider").fill("0")
+    assert page.locator('[data-role="cursor"]').get_attribute("data-index") == "0"
+    assert panel.locator('[data-field="cursor-time"]').inner_text() == track["properties"]["datetimes"][0].replace(
+        "T", " "
+    )
+    assert line.locator("line.segment.future").count() == 40
+    page.locator("#time-slider").fill("30")
+    assert line.locator("line.segment.future").count() == 10
+    page.locator("#time-slider").fill("40")
+
+    save_screenshot(page, tmp_path / "dashboard.png")
+
+    # shading the cells by their probability of ending in an attractor
+    page.select_option("#shade", "B_1")
+    page.wait_for_function(f"document.querySelectorAll('[data-role=cell]').length === {len(cells_of(base, posted))}")
+    assert page.locator("#legend .legend-row", has_text="P(end in B_1)").count() == 1
+    save_screenshot(page, tmp_path / "dashboard_absorption.png")
+
+    # an entered key travels as a bearer token (for when the API requires one: issue 6)
+    api_headers.clear()
+    page.fill("#api-key", "operator-key-123")
+    page.click('#key-form button[type="submit"]')
+    page.wait_for_selector('body[data-state="ready"]')
+    assert api_headers and all(h.get("authorization") == "Bearer operator-key-123" for h in api_headers)
+    assert page.evaluate("sessionStorage.getItem('driftloc.apiKey')") == "operator-key-123"
+
+    assert not errors, errors
+    assert not outside, f"the page tried to load from outside: {outside}"
+    page.close()
