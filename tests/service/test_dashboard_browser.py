@@ -119,7 +119,10 @@ def test_dashboard_shows_the_fleet_and_a_drifters_panel(browser_context, live_se
     page.goto(f"{base}/")
     page.wait_for_selector('body[data-state="ready"]')
 
-    # the model's regions, the coastline (excluded cells) among them
+    # the model selector offers the registered model; its regions are drawn, the coastline
+    # (excluded cells) among them
+    assert page.input_value("#model-window") == posted["model_id"]
+    assert page.input_value("#model-depth") == "0"
     regions = httpx.get(f"{base}/models/{posted['model_id']}/regions").json()
     labels = page.eval_on_selector_all('[data-role="region"]', "els => els.map(e => e.dataset.label)")
     assert labels == [f["properties"]["label"] for f in regions["features"]] and "excluded" in labels

@@ -31,6 +31,7 @@ export class FleetMap {
     this.view = null;
     this.tracks = new Map(); // drifter id -> {feature, group, marker, credible}
     this.selected = null;
+    this.cursorIndex = -1;
     const root = svgEl("g", { class: "root" }, svg);
     this.layers = Object.fromEntries(
       ["cells", "regions", "credible", "tracks", "markers", "cursor"].map((name) => [name, svgEl("g", { class: name }, root)]),
@@ -61,6 +62,7 @@ export class FleetMap {
     this.home = { x: x0, y: y0, w: x1 - x0, h: y1 - y0 };
     this.fit();
     for (const id of [...this.tracks.keys()]) this.setTrack(id, this.tracks.get(id).feature);
+    this.setCursor(this.cursorIndex); // in the new projection
   }
 
   /** Shade every water cell by its probability of ending in `attractor` (a cells collection of
@@ -215,6 +217,7 @@ export class FleetMap {
   /** Put the time cursor of the selected track on point `index`: a ring there, its credible
    * region, and the part of the track after it faded. */
   setCursor(index) {
+    this.cursorIndex = index;
     this.layers.cursor.replaceChildren();
     const entry = this.tracks.get(this.selected);
     if (!entry?.xy || index < 0) return;
