@@ -17,7 +17,7 @@ from service.deps import Services
 from service.ingest import IngestOptions
 from service.openapi import install_openapi
 from service.registry import ModelCache, ModelRegistry
-from service.routers import dashboard, drifters, health, logs, models
+from service.routers import dashboard, drifters, health, jobs, logs, models
 from service.settings import Settings, get_settings
 
 log = logging.getLogger(__name__)
@@ -70,7 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.services = services
     errors.install(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=services.settings.max_body_bytes)
-    for module in (logs, drifters, models, health):
+    for module in (logs, drifters, models, jobs, health):
         app.include_router(module.router)
     dashboard.install(app)
     install_openapi(app)

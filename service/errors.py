@@ -260,18 +260,19 @@ def allowed_methods(app: FastAPI, path: str) -> list[str]:
     """Every method the app's documented operations accept on ``path`` (``HEAD`` with ``GET``).
 
     Starlette's own 405 names only the first route whose path matches, which is wrong when a
-    path has one route per method (``GET`` and ``POST /models``)."""
+    path has one route per method (``GET`` and ``POST /models``). As in OpenAPI, a concrete path
+    is matched before templated ones (``/models/rebuild`` is not ``/models/{model_id}``)."""
     table = getattr(app.state, "allow_table", None)
     if table is None:
         table = [
-            (_template_regex(template), {m.upper() for m in ops if m in _METHODS})
+            (_template_regex(template), {m.upper() for m in ops if m in _METHODS}, "{" not in template)
             for template, ops in app.openapi().get("paths", {}).items()
         ]
         app.state.allow_table = table
-    found: set[str] = set()
-    for pattern, methods in table:
-        if pattern.match(path):
-            found |= methods
+    matching = [(methods, concrete) for pattern, methods, concrete in table if pattern.match(path)]
+    if any(concrete for _, concrete in matching):
+        matching = [(methods, True) for methods, concrete in matching if concrete]
+    found: set[str] = set().union(*(methods for methods, _ in matching))
     if "GET" in found:
         found.add("HEAD")
     return sorted(found)

@@ -14,8 +14,9 @@ from service.openapi import SPEC_PATH
 schema = schemathesis.openapi.from_dict(json.loads(SPEC_PATH.read_text()))
 
 #: operations whose well-formed requests may still be refused with a documented 422 by design:
-#: a log no model matches (or that starts on land), a path that is not a model artifact
-DOMAIN_422 = {"POST /drifters/{drifter_id}/logs", "POST /models"}
+#: a log no model matches (or that starts on land), a path that is not a model artifact or
+#: holds no forecast
+DOMAIN_422 = {"POST /drifters/{drifter_id}/logs", "POST /models", "POST /models/rebuild"}
 
 
 def refusable(case) -> bool:
