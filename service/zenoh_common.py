@@ -1,0 +1,98 @@
+"""Zenoh key expressions and session configuration shared by the gateway and the drifter client.
+
+Keys:
+
+* ``driftloc/drifters/{drifter_id}/logs`` — a drifter's log uploads: a ``get`` with the log as
+  payload is answered like ``POST /drifters/{id}/logs`` (the track summary, or problem details as
+  an error reply); a ``put`` is the same upload without an answer.
+* ``driftloc/tracks/{drifter_id}`` — the gateway publishes each new track summary here.
+* ``driftloc/gateways/{gateway_id}`` — each running gateway's liveliness token.
+
+This module needs nothing of the service but zenoh, so a drifter's computer can run the client.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import zenoh
+
+LOGS_KEY = "driftloc/drifters/*/logs"
+TRACKS_KEY = "driftloc/tracks/*"
+GATEWAYS_KEY = "driftloc/gateways/*"
+
+JSON = "application/json"
+PROBLEM_JSON = "application/problem+json"
+
+
+def log_key(drifter_id: str) -> str:
+    return f"driftloc/drifters/{drifter_id}/logs"
+
+
+def track_key(drifter_id: str) -> str:
+    return f"driftloc/tracks/{drifter_id}"
+
+
+def gateway_key(gateway_id: str) -> str:
+    return f"driftloc/gateways/{gateway_id}"
+
+
+def drifter_of(key_expr: str) -> str | None:
+    """The drifter id of a log key, ``None`` if ``key_expr`` is not ``driftloc/drifters/*/logs``."""
+    parts = key_expr.split("/")
+    if len(parts) == 4 and parts[:2] == ["driftloc", "drifters"] and parts[3] == "logs":
+        return parts[2]
+    return None
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    """How to open a zenoh session: mode, endpoints, scouting, optionally from a config file."""
+
+    mode: str = "peer"
+    connect: Sequence[str] = ()
+    listen: Sequence[str] = ()
+    scouting: bool = True  #: multicast and gossip scouting; off when every endpoint is given
+    config_file: str | None = None
+
+    def config(self) -> zenoh.Config:
+        config = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        config.insert_json5("mode", json.dumps(self.mode))  # values are JSON5 *strings*
+        if self.connect:
+            config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen:
+            config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if not self.scouting:
+            config.insert_json5("scouting/multicast/enabled", "false")
+            config.insert_json5("scouting/gossip/enabled", "false")
+        return config
+
+    def open(self) -> zenoh.Session:
+        return zenoh.open(self.config())
+
+
+def wait_for_gateway(session: zenoh.Session, timeout_s: float) -> list[str]:
+    """Wait until a gateway's liveliness token is seen (at most ``timeout_s``); the keys of the
+    gateways alive (empty when none appeared in time)."""
+    alive: set[str] = set()
+    seen = threading.Event()
+    lock = threading.Lock()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        with lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                alive.add(str(sample.key_expr))
+                seen.set()
+            else:
+                alive.discard(str(sample.key_expr))
+
+    subscriber = session.liveliness().declare_subscriber(GATEWAYS_KEY, on_token, history=True)
+    try:
+        seen.wait(timeout_s)
+    finally:
+        subscriber.undeclare()
+    with lock:
+        return sorted(alive)
