@@ -1,5 +1,5 @@
 """``driftloc-service``: serve the API, migrate the database, register models, write the
-OpenAPI document."""
+OpenAPI document; the zenoh gateway, job worker, rebuilds and send-log are in ``service.commands``."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from service.commands import add_commands
 from service.db import make_engine, make_sessionmaker
 from service.errors import ServiceError
 from service.migrate import upgrade
@@ -118,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--check", action="store_true", help="only check that the file is current")
     o.add_argument("--output", help="where to write (default openapi/openapi.json)")
     o.set_defaults(func=cmd_openapi)
+    add_commands(sub)
     return p
 
 
