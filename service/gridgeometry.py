@@ -209,10 +209,13 @@ def outline(mask: NDArray[np.bool_]) -> list[list[Ring]]:
     areas = [signed_area(r) for r in rings]
     shells = sorted((i for i, a in enumerate(areas) if a > 0), key=lambda i: areas[i])
     polygons: dict[int, list[Ring]] = {i: [rings[i]] for i in shells}
+    lo = np.array([rings[i].min(axis=0) for i in shells]).reshape(-1, 2)
+    hi = np.array([rings[i].max(axis=0) for i in shells]).reshape(-1, 2)
     for i, a in enumerate(areas):
         if a < 0:
             point = _inside_point(rings[i])
-            owner = next((s for s in shells if contains(rings[s], point)), None)
+            around = np.flatnonzero((lo < point).all(axis=1) & (point < hi).all(axis=1))  # smallest first
+            owner = next((shells[k] for k in around if contains(rings[shells[k]], point)), None)
             if owner is not None:
                 polygons[owner].append(rings[i])
     return [polygons[i] for i in sorted(polygons)]
