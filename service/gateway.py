@@ -262,12 +262,15 @@ class Gateway:
             log.exception("could not publish the track of %s/%s", out.drifter_id, out.log_id)
 
 
-def run_gateway(settings: Settings, stop: threading.Event, *, options: ZenohOptions | None = None) -> None:
-    """Open a session, serve until ``stop`` is set, close everything."""
+def run_gateway(
+    settings: Settings, stop: threading.Event, *, options: ZenohOptions | None = None, connect_timeout_s: float = 120.0
+) -> None:
+    """Open a session (waiting up to ``connect_timeout_s`` for the router), serve until ``stop``
+    is set, close everything."""
     from service.app import make_services
 
     services = make_services(settings)
-    session = (options or zenoh_options(settings)).open()
+    session = (options or zenoh_options(settings)).open(connect_timeout_s)
     try:
         with Gateway(services, session):
             stop.wait()

@@ -91,16 +91,10 @@ class DrifterClient:
         self.session = self._open(connect_timeout_s)
 
     def _open(self, timeout_s: float) -> zenoh.Session:
-        deadline = time.monotonic() + timeout_s
-        attempt = 0
-        while True:
-            attempt += 1
-            try:
-                return self.options.open()
-            except zenoh.ZError as exc:  # client mode fails at once when no endpoint answers
-                if time.monotonic() + self.retry.delay(attempt) > deadline:
-                    raise GatewayUnavailable(f"cannot reach {', '.join(self.options.connect)}: {exc}") from exc
-                time.sleep(self.retry.delay(attempt))
+        try:
+            return self.options.open(timeout_s, first_delay_s=self.retry.first_delay_s)
+        except zenoh.ZError as exc:
+            raise GatewayUnavailable(f"cannot reach {', '.join(self.options.connect)}: {exc}") from exc
 
     def close(self) -> None:
         self.session.close()

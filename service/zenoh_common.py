@@ -14,7 +14,9 @@ This module needs nothing of the service but zenoh, so a drifter's computer can 
 from __future__ import annotations
 
 import json
+import random
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -70,8 +72,19 @@ class ZenohOptions:
             config.insert_json5("scouting/gossip/enabled", "false")
         return config
 
-    def open(self) -> zenoh.Session:
-        return zenoh.open(self.config())
+    def open(self, timeout_s: float = 0.0, *, first_delay_s: float = 0.2) -> zenoh.Session:
+        """Open a session; while the endpoints refuse (client mode fails at once when no router
+        answers), try again with exponential backoff for up to ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        delay = first_delay_s
+        while True:
+            try:
+                return zenoh.open(self.config())
+            except zenoh.ZError:
+                if time.monotonic() + delay > deadline:
+                    raise
+                time.sleep(delay * random.uniform(0.5, 1.0))
+                delay = min(2 * delay, 10.0)
 
 
 def wait_for_gateway(session: zenoh.Session, timeout_s: float) -> list[str]:

@@ -20,8 +20,9 @@ from fastapi import FastAPI
 from driftloc.log import CompassLog
 from driftloc.model import Model, load_model
 from driftloc.simulate import simulate_chain
-from service.app import create_app
+from service.app import create_app, make_services
 from service.db import make_engine
+from service.deps import Services
 from service.localserver import scratch_database
 from service.migrate import upgrade
 from service.sample import register_sample
@@ -110,3 +111,22 @@ def make_log(sample_model: Model) -> Callable[..., CompassLog]:
         return CompassLog.model_validate({**log.model_dump(), **overrides})
 
     return _make
+
+
+@pytest.fixture
+def fresh_services(new_database, tmp_path: Path) -> Iterator[Services]:
+    """The service objects on a new, migrated, empty database of the selected backend (for tests
+    that must own every job and model), with model and forecast directories under ``tmp_path``."""
+    with new_database() as url:
+        engine = make_engine(url, pool_size=1)
+        upgrade(engine)
+        engine.dispose()
+        services = make_services(Settings(
+            database_url=url, model_dir=tmp_path / "models", forecast_dir=tmp_path / "forecasts",
+            db_pool_size=4, _env_file=None,
+        ))
+        (tmp_path / "forecasts").mkdir()
+        try:
+            yield services
+        finally:
+            services.engine.dispose()
