@@ -171,13 +171,11 @@ def test_cli_evaluate_writes_a_reproducible_report(tiny_model, tmp_path, capsys)
     assert "length_rk4_perturbed.png" in pngs and "region_chain.png" in pngs
     assert "start_rk4.png" in pngs and "example_rk4.png" in pngs
     assert all((a / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
-    # same seed: identical CSV; another seed: a different one
-    args = _parser().parse_args([*base, "--report", str(tmp_path / "b")])
-    assert args.func(args) == 0
-    assert (tmp_path / "b" / "runs.csv").read_text() == csv_text
-    args = _parser().parse_args([*base, "--seed", "1", "--report", str(tmp_path / "c")])
-    assert args.func(args) == 0
-    assert (tmp_path / "c" / "runs.csv").read_text() != csv_text
+    # same seed: identical CSV; another seed: a different one (API, without the figures)
+    cfg = EvaluationConfig.quick(particles=50)
+    assert run_evaluation(tiny_model, config=cfg, progress=False, examples=False).to_csv() == csv_text
+    other = EvaluationConfig.quick(particles=50, seed=1)
+    assert run_evaluation(tiny_model, config=other, progress=False, examples=False).to_csv() != csv_text
 
 
 def test_run_evaluation_api(tiny_model):
