@@ -340,7 +340,10 @@ def _full_grid_positions(grid: CellGrid) -> tuple[NDArray[np.float64], NDArray[n
     return out[0], out[1]
 
 
-def _corners(eta: NDArray[np.float64], xi: NDArray[np.float64], shape: tuple[int, int]):
+def _corners(
+    eta: NDArray[np.float64], xi: NDArray[np.float64], shape: tuple[int, int]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Lower-left corner indices and fractional offsets of positions clamped to the grid."""
     ny, nx = shape
     e = np.clip(np.asarray(eta, dtype=np.float64), 0.0, ny - 1.0)
     x = np.clip(np.asarray(xi, dtype=np.float64), 0.0, nx - 1.0)
