@@ -111,6 +111,8 @@ def grid_from_layer(layer: Layer, littoral: int = 1) -> CellGrid:
         dx=layer.dx.ravel()[flat],
         dy=layer.dy.ravel()[flat],
         projection=layer.projection,
+        grid_x=layer.x,
+        grid_y=layer.y,
     )
 
 

@@ -34,6 +34,8 @@ class CellGrid:
         x, y: ``(N,)`` float64 metres on ``projection``'s plane.
         dx, dy: ``(N,)`` float64 cell size in metres along xi / eta.
         projection: local plane of ``x, y``.
+        grid_x, grid_y: ``(ny, nx)`` float64 metres of *every* rho point (excluded ones too),
+            when known (models built from a layer store them); see :meth:`full_positions`.
     """
 
     shape: tuple[int, int]
@@ -45,6 +47,8 @@ class CellGrid:
     dx: NDArray[np.float64]
     dy: NDArray[np.float64]
     projection: LocalProjection
+    grid_x: NDArray[np.float64] | None = None
+    grid_y: NDArray[np.float64] | None = None
 
     @property
     def n(self) -> int:
@@ -117,6 +121,38 @@ class CellGrid:
         ny, nx = self.shape
         block = self.id_map[max(iy - k, 0) : min(iy + k + 1, ny), max(ix - k, 0) : min(ix + k + 1, nx)]
         return np.sort(block[block >= 0].astype(np.int64))
+
+    def full_positions(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(ny, nx)`` x and y in metres of every rho point.
+
+        The stored ``grid_x``/``grid_y`` when present; otherwise the water cells' own positions and,
+        for excluded points, a least-squares quadratic in ``(eta, xi)`` fitted to the water cells
+        (affine with fewer than 12 cells): exact for regular grids, close for smooth curvilinear ones.
+        """
+        if self.grid_x is not None and self.grid_y is not None:
+            return self.grid_x, self.grid_y
+        ny, nx = self.shape
+        ii, jj = np.meshgrid(np.arange(ny, dtype=np.float64), np.arange(nx, dtype=np.float64), indexing="ij")
+
+        def design(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+            cols = [np.ones_like(a), a, b]
+            if self.n >= 12:
+                cols += [a * a, a * b, b * b]
+            return np.stack(cols, axis=-1)
+
+        A = design(self.iy.astype(np.float64), self.ix.astype(np.float64))
+        full = design(ii, jj)
+        out = []
+        for values in (self.x, self.y):
+            coef, *_ = np.linalg.lstsq(A, values, rcond=None)
+            f = full @ coef
+            f.ravel()[self.index] = values
+            out.append(f)
+        return out[0], out[1]
+
+    def full_lonlat(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(ny, nx)`` longitude and latitude (degrees) of every rho point (see :meth:`full_positions`)."""
+        return self.projection.inverse(*self.full_positions())
 
     def to_grid(self, values: ArrayLike, fill: float = np.nan) -> NDArray[np.float64]:
         """Scatter per-cell ``(N,)`` values onto the ``(ny, nx)`` grid (``fill`` elsewhere)."""

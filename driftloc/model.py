@@ -188,6 +188,11 @@ def _cells_dataset(model: Model) -> xr.Dataset:
             "group": ("cell", gr.group),
             "domiciles": (("cell", "word"), gr.domiciles),
             "attractor_sizes": ("attractor_index", gr.attractor_sizes),
+            **(
+                {"grid_x": (("eta", "xi"), g.grid_x, {"units": "m"}), "grid_y": (("eta", "xi"), g.grid_y, {"units": "m"})}
+                if g.grid_x is not None and g.grid_y is not None
+                else {}
+            ),
         },
         attrs={
             "ny": g.shape[0],
@@ -308,6 +313,8 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
         dx=ds["dx"].values,
         dy=ds["dy"].values,
         projection=proj,
+        grid_x=ds["grid_x"].values if "grid_x" in ds else None,
+        grid_y=ds["grid_y"].values if "grid_y" in ds else None,
     )
     chain = Chain(
         grid=grid,

@@ -60,24 +60,6 @@ def region_colours(grid: CellGrid, groups: Groups) -> tuple[NDArray[np.float64],
     return rgba.reshape(ny, nx, 4), handles
 
 
-def _grid_lonlat(grid: CellGrid) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Full ``(ny, nx)`` lon/lat of the grid, inverse-projected where only water is known."""
-    ny, nx = grid.shape
-    # fit x, y as bilinear functions of the grid indices from the water cells (exact for regular
-    # grids, a close fill for curvilinear ones where excluded cells have no stored position)
-    A = np.column_stack([np.ones(grid.n), grid.iy, grid.ix, grid.iy * grid.ix])
-    cx, *_ = np.linalg.lstsq(A, grid.x, rcond=None)
-    cy, *_ = np.linalg.lstsq(A, grid.y, rcond=None)
-    jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
-    B = np.stack([np.ones_like(ii), ii, jj, ii * jj], axis=-1).astype(np.float64)
-    x = B @ cx
-    y = B @ cy
-    x.ravel()[grid.index] = grid.x
-    y.ravel()[grid.index] = grid.y
-    lon, lat = grid.projection.inverse(x, y)
-    return lon, lat
-
-
 def plot_regions(
     grid: CellGrid,
     groups: Groups,
@@ -88,7 +70,7 @@ def plot_regions(
     """Write a PNG map of attractors, domains and boundary regions; optional ``tracks`` as
     ``(label, lon, lat)`` lines drawn on top. Returns the path."""
     rgba, handles = region_colours(grid, groups)
-    lon, lat = _grid_lonlat(grid)
+    lon, lat = grid.full_lonlat()
     with_absorption = groups.absorption is not None and groups.n_attractors > 1
     fig, axes = plt.subplots(
         1, 2 if with_absorption else 1, figsize=(13 if with_absorption else 7, 8), dpi=110, squeeze=False

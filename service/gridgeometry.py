@@ -3,9 +3,8 @@ outline of any set of cells as polygon rings. Pure geometry of :class:`driftloc.
 (a candidate for the science core).
 
 Cells are the quadrilaterals around the ROMS rho points; a corner is the mean of the four
-centres around it. Excluded points have no stored position, so their centres are extrapolated
-from the neighbouring water cells (or, away from water, from a bilinear fit of the grid), which
-keeps every corner a water cell touches exact to the grid's own geometry. A set of cells is
+centres around it; every rho point's centre comes from the model's grid (stored positions, or
+the grid's own fit for models without them). A set of cells is
 outlined by rings along the cell edges in grid-index space (exteriors counter-clockwise, holes
 clockwise), mapped to longitude and latitude only afterwards, so neighbouring regions share
 their vertices exactly and no polygon overlaps another.
@@ -29,54 +28,10 @@ Ring = NDArray[np.int64]  #: (k + 1, 2) closed ring of (row, col) corner indices
 # ------------------------------------------------------------------------------ cell corners
 
 
-def _bilinear_fit(grid: CellGrid, values: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(ny, nx)`` least-squares fit ``a + b*row + c*col + d*row*col`` of the water cells'
-    ``values``, evaluated at every point."""
-    ny, nx = grid.shape
-    design = np.column_stack([np.ones(grid.n), grid.iy, grid.ix, grid.iy * grid.ix]).astype(np.float64)
-    coef, *_ = np.linalg.lstsq(design, values, rcond=None)
-    rows, cols = np.mgrid[0:ny, 0:nx].astype(np.float64)
-    return coef[0] + coef[1] * rows + coef[2] * cols + coef[3] * rows * cols
-
-
-def _extrapolate_next_to_water(
-    known: NDArray[np.bool_], full: NDArray[np.float64], fitted: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Excluded points next to water: the mean over their water neighbours ``a`` of ``a`` plus
-    one grid step, the step taken from the water cell beyond ``a`` where there is one, else from
-    the fit."""
-    ny, nx = known.shape
-    total = np.zeros_like(full)
-    count = np.zeros(full.shape, dtype=np.int64)
-    pad = 2
-    k = np.pad(known, pad, constant_values=False)
-    f = np.pad(full, pad, mode="edge")
-    g = np.pad(fitted, pad, mode="edge")
-    core = (slice(pad, pad + ny), slice(pad, pad + nx))
-    for dr, dc in _STEPS:
-        one = (slice(pad + dr, pad + dr + ny), slice(pad + dc, pad + dc + nx))
-        two = (slice(pad + 2 * dr, pad + 2 * dr + ny), slice(pad + 2 * dc, pad + 2 * dc + nx))
-        use = ~known & k[one]
-        step = np.where(k[two], f[one] - f[two], g[core] - g[one])
-        total += np.where(use, f[one] + step, 0.0)
-        count += use
-    out = full.copy()
-    near = count > 0
-    out[near] = total[near] / count[near]
-    return out
-
-
 def full_centres(grid: CellGrid) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(ny, nx)`` x and y (metres on the grid's projection) of every rho point, water cells as
-    stored and excluded points estimated."""
-    known = grid.id_map >= 0
-    out = []
-    for values in (grid.x, grid.y):
-        fitted = _bilinear_fit(grid, values)
-        full = fitted.copy()
-        full.ravel()[grid.index] = values
-        out.append(_extrapolate_next_to_water(known, full, fitted))
-    return out[0], out[1]
+    """``(ny, nx)`` x and y (metres on the grid's projection) of every rho point
+    (:meth:`driftloc.cells.CellGrid.full_positions`)."""
+    return grid.full_positions()
 
 
 def _pad_linear(a: NDArray[np.float64]) -> NDArray[np.float64]:

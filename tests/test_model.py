@@ -18,6 +18,8 @@ def test_round_trip_keeps_chain_and_analysis(wcofs_model):
     assert loaded.meta == wcofs_model.meta
     assert (loaded.chain.P[0] != wcofs_model.chain.P[0]).nnz == 0
     np.testing.assert_array_equal(loaded.chain.grid.index, wcofs_model.chain.grid.index)
+    # every rho point's position (land too) survives, for maps and cell outlines
+    np.testing.assert_array_equal(loaded.chain.grid.full_positions()[0], wcofs_model.chain.grid.grid_x)
     np.testing.assert_array_equal(loaded.groups.attractor, wcofs_model.groups.attractor)
     assert loaded.groups.transient_groups == wcofs_model.groups.transient_groups
     assert (loaded.groups.absorption != wcofs_model.groups.absorption).nnz == 0
