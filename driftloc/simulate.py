@@ -53,7 +53,7 @@ from scipy import ndimage
 
 from driftloc.cellmap import Chain
 from driftloc.cells import CellGrid
-from driftloc.compass import N_SYMBOLS, move_direction
+from driftloc.compass import N_SYMBOLS, SYMBOLS, move_direction
 from driftloc.geo import LocalProjection
 from driftloc.hmm import Emission
 from driftloc.layer import Layer
@@ -658,8 +658,6 @@ class SimulatedDrifter:
     def to_log(self, log_id: str = "sim", *, end: bool = False) -> CompassLog:
         """The :class:`~driftloc.log.CompassLog` a real drifter would report: start fix = true
         start, end fix = true end when ``end`` is set, and the noisy readings."""
-        from driftloc.compass import SYMBOLS
-
         return CompassLog(
             log_id=log_id,
             depth_m=float(self.depth_m),
