@@ -189,7 +189,9 @@ def claim(
         )
         session.commit()
         if res.rowcount == 1:
-            return get_job(session, job.id)
+            claimed = get_job(session, job.id)
+            session.commit()  # end the read: on SQLite every transaction holds the write lock
+            return claimed
         # another claimer changed the job between our read and our update: look again
 
 
