@@ -73,15 +73,17 @@ class Watcher:
             str(path), forecast_dir=self.directory, depths=self.depths, dt=self.dt, validity_s=self.validity_s
         )
         job = enqueue(session, KIND, payload.model_dump(mode="json"), max_attempts=self.max_attempts, commit=False)
-        res = session.execute(
+        inserted = session.execute(
             dialect_insert(session, ForecastFile)
             .values(path=str(path), sha256=digest, size=size, seen_at=utcnow(), job_id=job.id)
             .on_conflict_do_nothing(index_elements=[ForecastFile.path, ForecastFile.sha256])
-        )
-        if res.rowcount != 1:  # another watcher queued it first
+            .returning(ForecastFile.id)
+        ).scalar_one_or_none()
+        if inserted is None:  # another watcher queued it first
             session.rollback()
             return None
         session.commit()
+        session.expunge(job)  # keep it loaded whatever the next file's transaction does
         log.info("new forecast %s (sha256 %s...): queued rebuild job %d", path, digest[:12], job.id)
         return job
 

@@ -158,8 +158,13 @@ async def test_malformed_payloads_get_error_replies_and_the_gateway_keeps_servin
         assert problem["status"] == status, problem
         assert problem["type"].endswith(slug) and problem["instance"] == log_key(target)
     # the same bad body over HTTP gets the same problem (but for the instance)
-    http = (await client.post(f"/drifters/{drifter_id}/logs", content=b'{"log_id": 5, "compass": []}',
-                              headers={"Content-Type": "application/json"})).json()
+    http = (
+        await client.post(
+            f"/drifters/{drifter_id}/logs",
+            content=b'{"log_id": 5, "compass": []}',
+            headers={"Content-Type": "application/json"},
+        )
+    ).json()
     with pytest.raises(UploadRefused) as refused:
         drifter.send(drifter_id, b'{"log_id": 5, "compass": []}', timeout_s=WAIT_S)
     assert _without(refused.value.problem, "instance") == _without(http, "instance")
@@ -169,8 +174,9 @@ async def test_malformed_payloads_get_error_replies_and_the_gateway_keeps_servin
     assert ok.summary["status"] == "done"
 
 
-async def test_no_matching_model_is_an_error_reply_and_the_log_is_stored_unmatched(client, drifter, drifter_id,
-                                                                                   make_log):
+async def test_no_matching_model_is_an_error_reply_and_the_log_is_stored_unmatched(
+    client, drifter, drifter_id, make_log
+):
     log = make_log(96, steps=5, depth_m=50.0)
     with pytest.raises(UploadRefused) as refused:
         drifter.send(drifter_id, log.model_dump_json().encode(), timeout_s=WAIT_S)
@@ -179,8 +185,7 @@ async def test_no_matching_model_is_an_error_reply_and_the_log_is_stored_unmatch
     assert (await client.get(problem["log_url"])).json()["status"] == "unmatched"
 
 
-async def test_api_key_from_the_attachment_or_the_envelope_reaches_ingest(monkeypatch, drifter, drifter_id,
-                                                                         make_log):
+async def test_api_key_from_the_attachment_or_the_envelope_reaches_ingest(monkeypatch, drifter, drifter_id, make_log):
     import service.gateway as gateway_module
 
     seen: list[str | None] = []
@@ -191,9 +196,9 @@ async def test_api_key_from_the_attachment_or_the_envelope_reaches_ingest(monkey
         return real(*args, api_key=api_key, **kwargs)
 
     monkeypatch.setattr(gateway_module, "ingest_upload", spy)
-    bare = make_log(97, steps=4)
-    assert drifter.send(drifter_id, bare.model_dump_json().encode(), api_key="Bearer k-attached",
-                        timeout_s=WAIT_S).summary["status"] == "done"
+    bare = make_log(97, steps=4).model_dump_json().encode()
+    out = drifter.send(drifter_id, bare, api_key="Bearer k-attached", timeout_s=WAIT_S)
+    assert out.summary["status"] == "done"
     envelope = {"api_key": "k-inside", "log": make_log(98, steps=4).model_dump(mode="json")}
     out = drifter.send(drifter_id, json.dumps(envelope).encode(), timeout_s=WAIT_S)
     assert out.summary["log_id"] == "log-98"
