@@ -160,7 +160,7 @@ def _reset_peak() -> bool:
         return False
 
 
-def child(ny: int, nx: int, steps: int) -> dict[str, Any]:
+def child(ny: int, nx: int, steps: int, threads: int | None) -> dict[str, Any]:
     """Run in a fresh process: build the chain (not measured), then prepare + decode."""
     t0 = time.perf_counter()
     chain = gyre_chain(ny, nx)
@@ -182,7 +182,7 @@ def child(ny: int, nx: int, steps: int) -> dict[str, Any]:
     hmm = CompassHMM(chain)
     pred = hmm.predecessors(0)
     t2 = time.perf_counter()
-    res = viterbi(hmm, obs, pi)
+    res = viterbi(hmm, obs, pi, threads=threads)
     t3 = time.perf_counter()
     _, np_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
@@ -201,12 +201,14 @@ def child(ny: int, nx: int, steps: int) -> dict[str, Any]:
         "slot_dtype": "uint8" if pred.max_indegree <= 255 else "uint16",
         "ns_per_edge_step": (t3 - t2) / (chain.P[0].nnz * steps) * 1e9,
         "chain_build_seconds": t_chain, "log_probability": res.log_probability,
-        "start": "uniform",
+        "start": "uniform", "threads": "auto" if threads is None else threads,
     }
 
 
-def run_child(ny: int, nx: int, steps: int) -> dict[str, Any]:
+def run_child(ny: int, nx: int, steps: int, threads: int | None) -> dict[str, Any]:
     cmd = [sys.executable, os.path.abspath(__file__), "--child", str(ny), str(nx), str(steps)]
+    if threads is not None:
+        cmd += ["--threads", str(threads)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"benchmark child failed:\n{proc.stderr}")
@@ -237,10 +239,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, < 60 s")
     ap.add_argument("--repeat", type=int, default=3, help="runs per small case (best is kept)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="parallel parts for the size runs (default: automatic)")
     ap.add_argument("--child", nargs=3, type=int, metavar=("NY", "NX", "T"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        print(json.dumps(child(*args.child)))
+        print(json.dumps(child(*args.child, threads=args.threads)))
         return 0
 
     load0 = os.getloadavg()
@@ -265,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'cells':>10} {'steps':>6} {'decode s':>9} {'prep s':>7} {'peak MiB':>9} "
           f"{'numpy MiB':>9} {'ns/edge':>8} {'slots':>6}")
     for ny, nx, steps in sizes:
-        r = run_child(ny, nx, steps)
+        r = run_child(ny, nx, steps, args.threads)
         results.append(r)
         print(f"{r['cells']:>10,} {r['steps']:>6} {r['seconds']:>9.2f} {r['prepare_seconds']:>7.2f}"
               f" {r['peak_mib']:>9.0f} {r['numpy_peak_mib']:>9.0f} {r['ns_per_edge_step']:>8.2f}"
