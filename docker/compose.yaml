@@ -1,0 +1,103 @@
+# driftloc fleet service: API, job worker, rebuild watcher and zenoh gateway sharing one PostgreSQL,
+# and a zenoh router the drifters and the gateway connect to. See docs/operations.md.
+#
+#   docker compose -f docker/compose.yaml up -d --build
+#   curl http://127.0.0.1:8000/readyz
+#   cp new-forecast.nc docker/forecasts/      # the watcher queues its rebuild within the hour
+#
+# Every driftloc service runs the same image with another `driftloc-service` command.
+name: driftloc
+
+x-driftloc: &driftloc
+  image: driftloc:latest
+  build:
+    context: ..
+    dockerfile: docker/Dockerfile
+  restart: unless-stopped
+  environment: &driftloc-env
+    DRIFTLOC_DATABASE_URL: postgresql+psycopg://driftloc:driftloc@postgres:5432/driftloc
+    DRIFTLOC_MODEL_DIR: /data/models
+    DRIFTLOC_FORECAST_DIR: /data/forecasts
+    DRIFTLOC_ZENOH_MODE: client
+    DRIFTLOC_ZENOH_CONNECT: tcp/zenoh:7447
+    DRIFTLOC_ZENOH_SCOUTING: "false"
+  volumes:
+    - models:/data/models
+    - ${DRIFTLOC_FORECASTS:-./forecasts}:/data/forecasts:ro
+  depends_on: &after-migrate
+    postgres:
+      condition: service_healthy
+    migrate:
+      condition: service_completed_successfully
+
+services:
+  postgres:
+    image: postgres:15
+    restart: unless-stopped
+    environment:
+      POSTGRES_USER: driftloc
+      POSTGRES_PASSWORD: driftloc
+      POSTGRES_DB: driftloc
+    volumes:
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U driftloc -d driftloc"]
+      interval: 5s
+      timeout: 3s
+      retries: 30
+
+  zenoh:
+    # the router (zenohd); keep it on the same 1.x release as the eclipse-zenoh Python package
+    image: eclipse/zenoh:1.10.2
+    restart: unless-stopped
+    ports:
+      - "7447:7447"  # drifters connect here: driftloc-service send-log --zenoh tcp/HOST:7447
+
+  migrate:
+    # one shot: create or update the schema, register the shipped sample model if none is
+    <<: *driftloc
+    restart: "no"
+    command: ["driftloc-service", "migrate", "--sample"]
+    volumes:
+      - models:/data/models
+    depends_on:
+      postgres:
+        condition: service_healthy
+
+  api:
+    <<: *driftloc
+    command: ["driftloc-service", "serve", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
+    ports:
+      - "8000:8000"
+    # the image's HEALTHCHECK polls /healthz
+
+  worker:
+    # claims and runs rebuild jobs; scale out with `docker compose up -d --scale worker=3`
+    <<: *driftloc
+    command: ["driftloc-service", "worker"]
+    environment:
+      <<: *driftloc-env
+      DRIFTLOC_DASK_WORKERS: "2"
+    healthcheck:
+      disable: true  # no HTTP server here; a dead worker's jobs are retried by another
+
+  watcher:
+    # queues a rebuild for each new forecast file; the workers run them
+    <<: *driftloc
+    command: ["driftloc-service", "rebuild", "--watch", "/data/forecasts", "--every", "1h", "--queue-only"]
+    healthcheck:
+      disable: true
+
+  gateway:
+    <<: *driftloc
+    command: ["driftloc-service", "gateway", "--id", "gateway-1"]
+    depends_on:
+      <<: *after-migrate
+      zenoh:
+        condition: service_started
+    healthcheck:
+      disable: true  # drifters see it by its liveliness token driftloc/gateways/gateway-1
+
+volumes:
+  pgdata:
+  models:

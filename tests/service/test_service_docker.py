@@ -1,0 +1,136 @@
+"""The docker files are right without a Docker engine: every command docker/compose.yaml and
+docker/Dockerfile run is a real ``driftloc-service`` subcommand (parsed by the real parser), every
+``DRIFTLOC_*`` variable is a setting (and its value valid), the services they name exist, and the
+image's healthcheck asks a real endpoint."""
+
+from __future__ import annotations
+
+import json
+import re
+import shlex
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+import pytest
+import yaml
+from sqlalchemy import make_url
+
+from service.cli import build_parser
+from service.settings import Settings
+
+ROOT = Path(__file__).resolve().parents[2]
+COMPOSE = ROOT / "docker" / "compose.yaml"
+DOCKERFILE = ROOT / "docker" / "Dockerfile"
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict[str, Any]:
+    return yaml.safe_load(COMPOSE.read_text())
+
+
+def dockerfile_instructions() -> list[tuple[str, str]]:
+    """(INSTRUCTION, arguments) with continuation lines joined and comments dropped."""
+    text = re.sub(r"\\\n", " ", DOCKERFILE.read_text())
+    out = []
+    for line in text.splitlines():
+        line = line.strip()
+        if line and not line.startswith("#"):
+            word, _, rest = line.partition(" ")
+            out.append((word.upper(), rest.strip()))
+    return out
+
+
+def parse_command(argv: list[str]) -> Any:
+    """The real CLI's parse of ``argv`` (``driftloc-service ...``), failing the test if refused."""
+    assert argv[0] == "driftloc-service", argv
+    try:
+        args = build_parser().parse_args(argv[1:])
+    except SystemExit as exc:  # argparse refuses: unknown subcommand or option
+        pytest.fail(f"`{shlex.join(argv)}` is not a valid driftloc-service command ({exc})")
+    assert callable(args.func)
+    return args
+
+
+def test_compose_has_the_services_of_the_deployment(compose):
+    services = compose["services"]
+    assert {"api", "worker", "gateway", "postgres", "zenoh"} <= set(services)
+    assert services["postgres"]["image"] == "postgres:15"
+    assert "pg_isready" in " ".join(services["postgres"]["healthcheck"]["test"])
+    assert services["zenoh"]["image"].startswith("eclipse/zenoh")
+
+
+def test_every_compose_command_is_a_driftloc_service_subcommand(compose):
+    commands = {name: svc["command"] for name, svc in compose["services"].items() if "command" in svc}
+    assert {"api", "worker", "gateway", "migrate", "watcher"} <= set(commands)
+    parsed = {name: parse_command(argv) for name, argv in commands.items()}
+    assert parsed["api"].command == "serve" and parsed["worker"].command == "worker"
+    assert parsed["gateway"].command == "gateway"
+    assert parsed["watcher"].command == "rebuild" and parsed["watcher"].watch == "/data/forecasts"
+    assert parsed["watcher"].every == 3600.0
+
+
+def test_compose_environment_is_real_settings_pointing_at_real_services(compose, monkeypatch):
+    services = compose["services"]
+    for name, svc in services.items():
+        env = svc.get("environment") or {}
+        driftloc_env = {k: str(v) for k, v in env.items() if k.startswith("DRIFTLOC_")}
+        if not driftloc_env:
+            continue
+        for key in driftloc_env:
+            assert key.removeprefix("DRIFTLOC_").lower() in Settings.model_fields, f"{name}: {key} is no setting"
+        for key, value in driftloc_env.items():
+            monkeypatch.setenv(key, value)
+        settings = Settings(_env_file=None)  # every value valid
+        for key in driftloc_env:
+            monkeypatch.delenv(key)
+        assert make_url(settings.database_url).host == "postgres"
+        for endpoint in settings.zenoh_connect:
+            host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+            assert host in services and f"{port}:{port}" in services[host]["ports"]
+        for dep in svc.get("depends_on", {}):
+            assert dep in services, f"{name} depends on unknown service {dep}"
+        for volume in svc.get("volumes", []):
+            source = volume.split(":")[0]
+            if not source.startswith(("/", ".", "$")):
+                assert source in compose["volumes"], f"{name}: undeclared volume {source}"
+
+
+def test_compose_builds_the_dockerfile_from_the_repository_root(compose):
+    for name, svc in compose["services"].items():
+        if "build" in svc:
+            context = (COMPOSE.parent / svc["build"]["context"]).resolve()
+            assert context == ROOT and (context / svc["build"]["dockerfile"]) == DOCKERFILE, name
+
+
+def test_dockerfile_runs_real_things_as_a_non_root_user():
+    instructions = dockerfile_instructions()
+    words = [w for w, _ in instructions]
+    (base,) = [a for w, a in instructions if w == "FROM"]
+    assert base == "python:3.11-slim"
+    (user,) = [a for w, a in instructions if w == "USER"]
+    assert user.split(":")[0] not in ("root", "0")
+    assert words.index("USER") > max(i for i, w in enumerate(words) if w == "RUN")  # installs as root
+    assert any(w == "RUN" and "pip install" in a and ".[service]" in a for w, a in instructions)
+    for w, a in instructions:
+        if w == "COPY":
+            *sources, _ = a.split()
+            for source in sources:
+                assert (ROOT / source).exists(), f"COPY {source}: not in the repository"
+
+    (cmd,) = [json.loads(a) for w, a in instructions if w == "CMD"]
+    args = parse_command(cmd)
+    assert args.command == "serve" and args.host == "0.0.0.0"
+
+
+def test_dockerfile_healthcheck_asks_healthz_of_the_served_port(app):
+    instructions = dockerfile_instructions()
+    (health,) = [a for w, a in instructions if w == "HEALTHCHECK"]
+    argv = json.loads(health[health.index("CMD") + 3 :].strip())
+    assert argv[:2] == ["python", "-c"]
+    compile(argv[2], "<healthcheck>", "exec")  # valid Python, stdlib only
+    assert re.findall(r"^import ([\w., ]+)", argv[2]) == ["urllib.request, sys"]
+    url = urlparse(re.search(r"'(http://[^']+)'", argv[2]).group(1))
+    (cmd,) = [json.loads(a) for w, a in instructions if w == "CMD"]
+    assert url.port == parse_command(cmd).port
+    assert "get" in app.openapi()["paths"][url.path]
