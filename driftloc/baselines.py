@@ -25,9 +25,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from driftloc.cellmap import Chain
+from driftloc.flow import BoundaryMode, GridField, advect
 from driftloc.hmm import Emission, check_interval
 from driftloc.log import CompassLog
-from driftloc.simulate import BoundaryMode, GridField, advect
 
 
 @dataclass(frozen=True, eq=False)

@@ -37,6 +37,7 @@ def build_model(
     samples: int = 3,
     littoral: int = 1,
     time_varying: bool = False,
+    integrator: str = "rk4",
     validity_s: float = 86400.0,
     name: str | None = None,
     log: Log | None = None,
@@ -51,6 +52,7 @@ def build_model(
         dt: time step in seconds (the compass interval of the logs the model serves).
         r, rule, boundary, samples, littoral: cell-mapping parameters (see ``driftloc.cellmap``).
         time_varying: one transition matrix per record.
+        integrator: ``"rk4"`` flow map (default) or the paper's ``"euler"`` step.
         validity_s: seconds after the last record the model stays valid.
         name: model name (default :func:`default_name`).
         log: receives one progress line per stage.
@@ -75,6 +77,7 @@ def build_model(
         samples=samples,
         littoral=littoral,
         time_varying=time_varying,
+        integrator=integrator,
         progress=(lambda done, total: stage(f"transition matrix {done}/{total}")),
     )
     stage(f"{chain.n} water cells, {chain.P[0].nnz} transitions; analysing")

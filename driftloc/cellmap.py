@@ -1,7 +1,12 @@
 """Generalized cell mapping (GCM): a layer's current field as a sparse Markov chain over cells.
 
-For every water cell ``z`` the "perfect motion" image is the water cell nearest (Euclidean, in
-metres on the curvilinear grid, via a KD-tree) to the Euler step ``z + dt * F(z)``. With
+For every water cell ``z`` the "perfect motion" image is where the flow carries it in ``dt``
+seconds. ``integrator="euler"`` is the paper's single Euler step ``z + dt * F(z)`` with the
+nearest water cell (Euclidean, in metres on the curvilinear grid, via a KD-tree);
+``integrator="rk4"`` (default) follows the flow map with RK4 sub-steps through the bilinearly
+interpolated field (``driftloc.flow``), which stays on curved flow lines when ``dt * |F|`` spans
+several cells (over 12 h in an eddying shelf flow a single Euler step overshoots: see
+docs/model.md and docs/evaluation.md). With
 probability ``r`` the drifter takes the image; the remaining ``1 - r`` goes to the uncertainty set
 ``A(z)``, chosen by ``rule``:
 
@@ -46,6 +51,8 @@ Rule = Literal["neighbors", "image", "sampling"]
 Boundary = Literal["uniform", "flow"]
 RULES: tuple[str, ...] = ("neighbors", "image", "sampling")
 BOUNDARIES: tuple[str, ...] = ("uniform", "flow")
+Integrator = Literal["euler", "rk4"]
+INTEGRATORS: tuple[str, ...] = ("euler", "rk4")
 
 Progress = Callable[[int, int], None]
 
@@ -78,6 +85,7 @@ class Chain:
     boundary: str
     samples: int
     depth: float
+    integrator: str = "rk4"
 
     @property
     def n(self) -> int:
@@ -261,6 +269,8 @@ def build_chain(
     littoral: int = 1,
     time_varying: bool = False,
     progress: Progress | None = None,
+    integrator: Integrator | str = "rk4",
+    substep_s: float = 3600.0,
 ) -> Chain:
     """Build the GCM Markov chain of a layer.
 
@@ -274,6 +284,9 @@ def build_chain(
         littoral: width in cells of the excluded band next to land.
         time_varying: one matrix per record of ``layer``; otherwise only record 0 is used.
         progress: called as ``progress(done, total)`` after each record.
+        integrator: ``"rk4"`` (default: the flow map over ``dt``, RK4 sub-steps of ``substep_s``
+            seconds through the bilinearly interpolated field, walls at excluded cells; see
+            ``driftloc.flow``) or ``"euler"`` (the paper's single step ``p + dt F(p)``).
 
     Returns:
         A :class:`Chain` with ``P`` as a tuple of CSR matrices whose rows sum to 1.
@@ -285,11 +298,19 @@ def build_chain(
     k = samples if rule == "sampling" else 1
     if k < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {integrator!r}; choose one of {INTEGRATORS}")
     grid = grid_from_layer(layer, littoral)
     records = range(layer.n_records) if time_varying else range(1)
     mats = []
     for done, rec in enumerate(records, start=1):
-        images = perfect_images(grid, layer, rec, dt, k)
+        if integrator == "rk4":
+            from driftloc.flow import GridField, flow_map_images
+
+            field = GridField.from_layer(layer, grid, records=[rec])
+            images = flow_map_images(field, dt, samples=k, substep_s=substep_s)
+        else:
+            images = perfect_images(grid, layer, rec, dt, k)
         mats.append(transition_matrix(grid, images, r, rule, boundary))
         if progress is not None:
             progress(done, len(records))
@@ -306,4 +327,5 @@ def build_chain(
         boundary=str(boundary),
         samples=int(k),
         depth=float(layer.depth),
+        integrator=str(integrator),
     )

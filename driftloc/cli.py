@@ -43,6 +43,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         samples=args.samples,
         littoral=args.littoral,
         time_varying=args.time_varying,
+        integrator=args.integrator,
         validity_s=args.validity_hours * 3600.0,
         out=args.out,
         name=args.name,
@@ -78,7 +79,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     meta = model.meta
     print(f"model {meta.name} ({model.path})")
     print(
-        f"  depth {meta.depth:g} m, dt {meta.dt:g} s, r {meta.r:g}, rule {meta.rule} (k={meta.samples}), boundary {meta.boundary}, littoral {meta.littoral}"
+        f"  depth {meta.depth:g} m, dt {meta.dt:g} s, r {meta.r:g}, rule {meta.rule} (k={meta.samples}), boundary {meta.boundary}, littoral {meta.littoral}, integrator {meta.integrator}"
     )
     print(
         f"  {meta.n_cells} water cells on a {meta.grid_shape[0]}x{meta.grid_shape[1]} grid, valid {meta.valid_from} .. {meta.valid_to}"
@@ -162,6 +163,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--samples", type=int, default=3, help="k of k x k sample points per cell (sampling rule; default 3)"
     )
     b.add_argument("--littoral", type=int, default=1, help="cells of littoral band excluded next to land (default 1)")
+    b.add_argument(
+        "--integrator",
+        default="rk4",
+        choices=["rk4", "euler"],
+        help="perfect-motion image: RK4 flow map (default) or the paper's single Euler step",
+    )
     b.add_argument("--time-varying", action="store_true", help="one transition matrix per record (inhomogeneous chain)")
     b.add_argument(
         "--validity-hours",

@@ -21,11 +21,12 @@ import numpy as np
 from driftloc.baselines import dead_reckoning
 from driftloc.build import build_model
 from driftloc.evaluate import track_errors
+from driftloc.flow import GridField
 from driftloc.hmm import localize
 from driftloc.model import Model
 from driftloc.plot import plot_regions
 from driftloc.sample import SAMPLE_DEPTH_M, SAMPLE_DT_S, sample_path
-from driftloc.simulate import GridField, simulate_rk4
+from driftloc.simulate import simulate_rk4
 
 
 def _say(msg: str) -> None:

@@ -74,6 +74,7 @@ from driftloc.baselines import (
 )
 from driftloc.cellmap import Chain
 from driftloc.cells import CellGrid
+from driftloc.flow import GridField
 from driftloc.geo import haversine_m
 from driftloc.hmm import (
     CompassHMM,
@@ -85,7 +86,7 @@ from driftloc.hmm import (
 )
 from driftloc.layer import Layer
 from driftloc.model import Model
-from driftloc.simulate import GridField, SimulatedDrifter, simulate_chain, simulate_rk4
+from driftloc.simulate import SimulatedDrifter, simulate_chain, simulate_rk4
 
 SETTINGS: dict[str, str] = {
     "chain": "truth sampled from the model's own chain (the paper's setting)",
@@ -1439,12 +1440,6 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         help="RMS speed of the rk4-perturbed perturbation, m/s (default 0.1)",
     )
-    p.add_argument(
-        "--flow-map",
-        action="store_true",
-        help="evaluate the model's chain rebuilt from the RK4 flow map over dt (experimental, "
-        "driftloc.simulate.flow_map_chain) instead of the model as built",
-    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cli_evaluate)
     return p
@@ -1456,11 +1451,6 @@ def _cli_evaluate(args: argparse.Namespace) -> int:
 
     try:
         mdl = load_model(args.model)
-        if args.flow_map:
-            from driftloc.model import make_model
-            from driftloc.simulate import flow_map_chain
-
-            mdl = make_model(flow_map_chain(mdl.chain), name=f"{mdl.meta.name}+flowmap", source=mdl.meta.source)
         truth = tuple(t.strip() for t in str(args.truth).split(",") if t.strip())
         layer = None
         if args.truth_roms:

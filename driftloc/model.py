@@ -77,6 +77,8 @@ class ModelMeta:
     time_varying: bool
     created: str
     format_version: int = FORMAT_VERSION
+    #: perfect-motion integrator; models written before it was recorded used the Euler step
+    integrator: str = "euler"
     model_id: str = field(default_factory=lambda: uuid.uuid4().hex)
 
     def covers(self, lon: float, lat: float) -> bool:
@@ -157,6 +159,7 @@ def make_model(
         n_cells=chain.n,
         grid_shape=(int(g.shape[0]), int(g.shape[1])),
         time_varying=chain.time_varying,
+        integrator=chain.integrator,
         created=datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
     )
     return Model(chain=chain, groups=groups, meta=meta)
@@ -189,7 +192,10 @@ def _cells_dataset(model: Model) -> xr.Dataset:
             "domiciles": (("cell", "word"), gr.domiciles),
             "attractor_sizes": ("attractor_index", gr.attractor_sizes),
             **(
-                {"grid_x": (("eta", "xi"), g.grid_x, {"units": "m"}), "grid_y": (("eta", "xi"), g.grid_y, {"units": "m"})}
+                {
+                    "grid_x": (("eta", "xi"), g.grid_x, {"units": "m"}),
+                    "grid_y": (("eta", "xi"), g.grid_y, {"units": "m"}),
+                }
                 if g.grid_x is not None and g.grid_y is not None
                 else {}
             ),
@@ -328,6 +334,7 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
         boundary=meta.boundary,
         samples=meta.samples,
         depth=meta.depth,
+        integrator=meta.integrator,
     )
     groups = Groups(
         attractor=ds["attractor"].values.astype(np.int32),

@@ -60,10 +60,28 @@ def test_literal_rule_merges_every_water_body_into_one_class(wcofs_layer):
     assert g.n_attractors == 1 and not g.transient_groups
 
 
-def test_default_rule_keeps_structure_on_the_real_sample(wcofs_chain):
-    g = analyze(wcofs_chain.P[0])
-    assert g.n_attractors >= 2
-    assert any(t.kind == "boundary" for t in g.transient_groups)
+def test_structure_preserving_rules_find_several_attractors_on_the_real_sample(wcofs_layer):
+    # the configurations docs/model.md tabulates: Euler sampling at 12 h, RK4 flow map at 24 h
+    for integrator, dt in (("euler", 43200.0), ("rk4", 86400.0)):
+        g = analyze(build_chain(wcofs_layer.select_record(0), dt=dt, integrator=integrator).P[0])
+        assert g.n_attractors >= 2, integrator
+        assert any(t.kind == "boundary" for t in g.transient_groups), integrator
+
+
+def test_rk4_flow_map_follows_curved_flow():
+    # solid-body rotation, a quarter turn per dt: the flow map stays on the circle, Euler leaves it
+    layer = fields.vortex(ny=41, nx=41, omega=2e-5, cell_m=1000.0)
+    dt = (np.pi / 2) / 2e-5
+    grid = grid_from_layer(layer, littoral=0)
+    start = grid.id_map[20, 30]  # 10 km east of the centre
+    radius = {}
+    for integrator in ("rk4", "euler"):
+        chain = build_chain(layer, dt=dt, r=1.0, rule="image", integrator=integrator, substep_s=600.0, littoral=0)
+        img = int(chain.P[0][start].indices[np.argmax(chain.P[0][start].data)])
+        radius[integrator] = np.hypot(grid.x[img], grid.y[img])
+        if integrator == "rk4":
+            assert (grid.iy[img], grid.ix[img]) == (30, 20)  # a quarter turn counter-clockwise: north
+    assert abs(radius["rk4"] - 10_000) <= 1000 < radius["euler"] - 10_000
 
 
 def test_uniform_boundary_rule_spreads_boundary_cells():
@@ -92,3 +110,12 @@ def test_bad_parameters_are_rejected():
         build_chain(layer, dt=60, r=1.5)
     with pytest.raises(ValueError, match="unknown rule"):
         build_chain(layer, dt=60, rule="magic")
+
+
+def test_rk4_flow_map_equals_euler_step_in_uniform_flow():
+    layer = fields.uniform_drift(ny=12, nx=30, u=0.2, v=0.0, cell_m=1000.0)
+    rk4 = build_chain(layer, dt=5000.0, integrator="rk4", littoral=0)
+    euler = build_chain(layer, dt=5000.0, integrator="euler", littoral=0)
+    assert (rk4.P[0] != euler.P[0]).nnz == 0
+    with pytest.raises(ValueError, match="unknown integrator"):
+        build_chain(layer, dt=60, integrator="leapfrog")

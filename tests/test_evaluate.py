@@ -20,10 +20,11 @@ from driftloc.evaluate import (
     track_errors,
 )
 from driftloc.fields import two_sinks, uniform_drift
+from driftloc.flow import GridField
 from driftloc.geo import EARTH_RADIUS_M
 from driftloc.hmm import CompassHMM, Emission, start_distribution, viterbi
 from driftloc.model import make_model, save_model
-from driftloc.simulate import PERFECT_COMPASS, GridField, simulate_rk4
+from driftloc.simulate import PERFECT_COMPASS, simulate_rk4
 
 KM_PER_DEG = np.pi * EARTH_RADIUS_M / 180.0 / 1000.0  # great-circle km per degree
 

@@ -602,7 +602,7 @@ def test_localize_track(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
     assert tr.final_region == groups.label_of(int(tr.cells[-1]))
     assert tr.absorption is not None and tr.absorption.shape == (groups.n_attractors,)
     assert tr.absorption.sum() == pytest.approx(1.0)
-    assert tr.attractor_labels == ("B_1", "B_2")
+    assert tr.attractor_labels == tuple(f"B_{i + 1}" for i in range(groups.n_attractors))
 
 
 def test_geojson(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:

@@ -15,7 +15,6 @@ from driftloc.simulate import (
     PERFECT_COMPASS,
     GridField,
     advect,
-    flow_map_chain,
     noisy_readings,
     simulate_chain,
     simulate_rk4,
@@ -222,11 +221,3 @@ def test_to_log_carries_the_true_fixes(sinks_chain):
     assert d.to_log().end is None
 
 
-def test_flow_map_chain(drift_chain, sinks_chain):
-    # uniform flow: the RK4 flow map is the Euler step, so the chains agree
-    fm = flow_map_chain(drift_chain)
-    assert (fm.P[0] != drift_chain.P[0]).nnz == 0
-    # curved flow: still a stochastic matrix on the same cells, with its own images
-    fm = flow_map_chain(sinks_chain)
-    np.testing.assert_allclose(np.asarray(fm.P[0].sum(axis=1)).ravel(), 1.0)
-    assert fm.P[0].shape == sinks_chain.P[0].shape and fm.r == sinks_chain.r
