@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -33,6 +34,13 @@ import numpy as np
 DT = 43200.0
 
 
+def _cpu() -> float:
+    """CPU seconds (user + system) of this process: what a run costs, whatever else the shared
+    machine is doing (wall time on a loaded 2-core machine can be twice the CPU time)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def one_size(side: int) -> dict[str, float]:
     """Build and analyse a ``side x side`` multi-sink model in this process."""
     from driftloc import fields
@@ -40,15 +48,17 @@ def one_size(side: int) -> dict[str, float]:
     from driftloc.cellmap import build_chain
 
     layer = fields.multi_sinks(side, side, spacing=50)
-    t0 = time.perf_counter()
+    c0, t0 = _cpu(), time.perf_counter()
     chain = build_chain(layer, dt=DT, littoral=0)
-    t1 = time.perf_counter()
+    c1, t1 = _cpu(), time.perf_counter()
     groups = analyze(chain.P[0], absorption=True)
-    t2 = time.perf_counter()
+    c2, t2 = _cpu(), time.perf_counter()
     return {
         "cells": chain.n,
         "build_s": round(t1 - t0, 3),
         "analysis_s": round(t2 - t1, 3),
+        "build_cpu_s": round(c1 - c0, 3),
+        "analysis_cpu_s": round(c2 - c1, 3),
         "peak_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "nnz": int(chain.P[0].nnz),
         "attractors": groups.n_attractors,
@@ -127,12 +137,14 @@ def main() -> None:
         sizes.append(json.loads(out.stdout.strip().splitlines()[-1]))
     ratio = closure_ratio()
     print(
-        f"{'cells':>10} {'build s':>9} {'analysis s':>11} {'peak MiB':>9} {'nnz':>11} {'attractors':>11} {'groups':>7}"
+        f"{'cells':>10} {'build s':>9} {'(cpu s)':>8} {'analysis s':>11} {'(cpu s)':>8} {'peak MiB':>9} {'attractors':>11}"
     )
     for s in sizes:
         print(
-            f"{s['cells']:>10} {s['build_s']:>9.2f} {s['analysis_s']:>11.2f} {s['peak_mib']:>9.0f} {s['nnz']:>11} {s['attractors']:>11} {s['transient_groups']:>7}"
+            f"{s['cells']:>10} {s['build_s']:>9.2f} {s['build_cpu_s']:>8.2f} {s['analysis_s']:>11.2f}"
+            f" {s['analysis_cpu_s']:>8.2f} {s['peak_mib']:>9.0f} {s['attractors']:>11}"
         )
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores: wall times grow with it, CPU times do not")
     print(
         f"dense transitive closure at N = {ratio['closure_cells']}: {ratio['closure_s']:.2f} s; ours "
         f"{ratio['ours_s'] * 1e3:.2f} ms (classes + domiciles), {ratio['ours_with_absorption_s'] * 1e3:.2f} ms with absorption"
@@ -140,7 +152,18 @@ def main() -> None:
     print(
         f"ratio vs closure: {ratio['ratio_vs_closure']:.0f}x ({ratio['ratio_vs_closure_with_absorption']:.0f}x including absorption)"
     )
-    print(json.dumps({"sizes": sizes, **ratio, "rule": "sampling k=3 r=0.8", "dt_s": DT}))
+    print(
+        json.dumps(
+            {
+                "sizes": sizes,
+                **ratio,
+                "rule": "sampling k=3 r=0.8",
+                "integrator": "rk4",
+                "dt_s": DT,
+                "load_avg": round(os.getloadavg()[0], 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":
