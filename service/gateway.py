@@ -150,6 +150,7 @@ class Gateway:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+            log.info("gateway %s stopped", self.gateway_id)
 
     def __enter__(self) -> Gateway:
         return self.start()
