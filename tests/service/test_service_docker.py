@@ -1,7 +1,7 @@
 """The docker files are right without a Docker engine: every command docker/compose.yaml and
 docker/Dockerfile run is a real ``driftloc-service`` subcommand (parsed by the real parser), every
 ``DRIFTLOC_*`` variable is a setting (and its value valid), the services they name exist, and the
-image's healthcheck asks a real endpoint."""
+image's healthcheck asks a real endpoint; list settings (endpoints, depths) read commas or JSON."""
 
 from __future__ import annotations
 
@@ -134,3 +134,19 @@ def test_dockerfile_healthcheck_asks_healthz_of_the_served_port(app):
     (cmd,) = [json.loads(a) for w, a in instructions if w == "CMD"]
     assert url.port == parse_command(cmd).port
     assert "get" in app.openapi()["paths"][url.path]
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [
+        ("tcp/a:7447", ["tcp/a:7447"]),
+        ("tcp/a:7447, tcp/b:7447", ["tcp/a:7447", "tcp/b:7447"]),
+        ('["tcp/a:7447"]', ["tcp/a:7447"]),
+        ("", []),
+    ],
+)
+def test_list_settings_read_commas_or_json(monkeypatch, value, expected):
+    monkeypatch.setenv("DRIFTLOC_ZENOH_CONNECT", value)
+    monkeypatch.setenv("DRIFTLOC_REBUILD_DEPTHS", "10, 50")
+    settings = Settings(_env_file=None)
+    assert settings.zenoh_connect == expected and settings.rebuild_depths == [10.0, 50.0]
