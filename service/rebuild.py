@@ -39,7 +39,7 @@ from service.ingest import IngestOptions, reprocess_log
 from service.job_schemas import RebuildRequest
 from service.jobs import enqueue
 from service.models import Job, Log, LogStatus, ModelRecord, ModelStatus
-from service.registry import ModelRegistry
+from service.registry import ModelRegistry, expand_user
 from service.settings import Settings
 from service.worker import JobContext, JobFailed
 
@@ -96,7 +96,7 @@ def plan(
     :class:`InvalidInput` when it holds no forecast file."""
     base = forecast_dir.resolve()
     try:
-        where = (base / Path(roms).expanduser()).resolve()  # an absolute roms replaces base
+        where = (base / expand_user(roms)).resolve()  # an absolute roms replaces base
         if confine and not where.is_relative_to(base):
             raise InvalidInput(f"cannot rebuild from {roms[:200]!r}: not inside the forecast directory {base}")
         files = forecast_files(where)

@@ -20,6 +20,7 @@ from driftloc.log import CompassLog
 from driftloc.model import Model, ModelMeta, load_model, read_meta
 from service.db import utcnow
 from service.errors import (
+    InvalidInput,
     InvalidModelArtifact,
     ModelConflict,
     ModelNotFound,
@@ -107,6 +108,15 @@ class ModelCache:
                 self._items.popitem(last=False)
 
 
+def expand_user(path: str) -> Path:
+    """``path`` with a leading ``~`` or ``~user`` expanded; :class:`InvalidInput` when there is
+    no such user (``Path.expanduser`` raises ``RuntimeError`` then)."""
+    try:
+        return Path(path).expanduser()
+    except RuntimeError as exc:
+        raise InvalidInput(f"cannot expand {path.split('/', 1)[0]!r}: {exc}") from None
+
+
 def _parse_time(value: str | None) -> datetime | None:
     return None if value is None else datetime.fromisoformat(value.replace("Z", "+00:00"))
 
@@ -142,7 +152,7 @@ class ModelRegistry:
 
     def resolve(self, path: str) -> Path:
         """An artifact path as given (absolute) or relative to the model directory."""
-        p = Path(path).expanduser()
+        p = expand_user(path)
         return (p if p.is_absolute() else self.model_dir / p).resolve()
 
     def register(self, session: Session, path: str) -> tuple[ModelRecord, bool]:
