@@ -1,5 +1,6 @@
 """``driftloc-service``: serve the API, migrate the database, register models, write the
-OpenAPI document; the zenoh gateway, job worker, rebuilds and send-log are in ``service.commands``."""
+OpenAPI document; the zenoh gateway, job worker, rebuilds and send-log are in ``service.commands``,
+the API keys (``keys create | list | revoke``) in ``service.keycommands``."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from collections.abc import Sequence
 from service.commands import add_commands
 from service.db import make_engine, make_sessionmaker
 from service.errors import ServiceError
+from service.keycommands import add_key_commands, bootstrap_key
 from service.migrate import upgrade
 from service.registry import ModelCache, ModelRegistry
 from service.settings import Settings, get_settings
@@ -24,8 +26,10 @@ def _registry(settings: Settings) -> ModelRegistry:
 
 
 def migrate(settings: Settings, *, sample: bool) -> None:
-    """Migrate the database to the newest schema; with ``sample``, register the sample model
-    when no model is registered yet."""
+    """Migrate the database to the newest schema; with ``sample`` (the first start of the
+    embedded default), register the sample model when no model is registered yet and, if
+    ``settings.should_bootstrap_admin_key``, create the first admin key when no key was ever
+    created, printing it once on standard error."""
     engine = make_engine(settings.database_url, pool_size=1)
     try:
         upgrade(engine)
@@ -35,6 +39,8 @@ def migrate(settings: Settings, *, sample: bool) -> None:
 
             with make_sessionmaker(engine)() as session:
                 record = register_sample(session, _registry(settings))
+                if settings.should_bootstrap_admin_key:
+                    bootstrap_key(session)
             if record is not None:
                 log.info("registered the sample model %s (%s)", record.id, record.artifact_path)
     finally:
@@ -120,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--output", help="where to write (default openapi/openapi.json)")
     o.set_defaults(func=cmd_openapi)
     add_commands(sub)
+    add_key_commands(sub)
     return p
 
 

@@ -1,5 +1,5 @@
-"""FastAPI dependencies: the per-app service objects, a database session per request, and the
-access-control seam."""
+"""FastAPI dependencies: the per-app service objects, a database session per request, and access
+control per route (:func:`require`)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,16 @@ from dataclasses import dataclass
 from typing import Annotated
 
 from anyio import CapacityLimiter
-from fastapi import Depends, Request
+from fastapi import Depends, FastAPI, Request, Security
+from fastapi.routing import APIRoute, iter_route_contexts
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.auth import Principal, authorize, is_public, missing_key
 from service.ingest import IngestOptions
+from service.keys import KeyStore
+from service.models import KeyRole
 from service.registry import ModelRegistry
 from service.settings import Settings
 
@@ -27,6 +32,7 @@ class Services:
     registry: ModelRegistry
     limiter: CapacityLimiter  #: bounds the worker threads running ingest
     ingest_options: IngestOptions
+    keys: KeyStore
 
 
 def get_services(request: Request) -> Services:
@@ -44,24 +50,71 @@ def get_session(services: ServicesDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(get_session)]
 
 
-@dataclass(frozen=True)
-class Principal:
-    """Who is calling. Until API keys exist (issue 6) every caller is anonymous and allowed."""
-
-    role: str = "anonymous"
-    drifter_id: str | None = None
+#: documents the bearer key in OpenAPI (the key itself is checked by AuthMiddleware)
+bearer_scheme = HTTPBearer(
+    scheme_name="apiKey",
+    bearerFormat="dlk_<id>_<secret>",
+    description="an API key from `driftloc-service keys create`, as `Authorization: Bearer <key>`",
+    auto_error=False,
+)
 
 
 def get_principal(request: Request) -> Principal:
-    """Seam for authentication: issue 6 reads ``Authorization: Bearer`` here."""
-    return Principal()
+    """The caller, authenticated by :class:`service.auth.AuthMiddleware` (401 if it did not)."""
+    principal = getattr(request.state, "principal", None)
+    if not isinstance(principal, Principal):
+        raise missing_key()
+    return principal
 
 
-def require(*roles: str) -> Callable[..., Principal]:
-    """Dependency factory for authorization by role (a no-op until API keys exist)."""
+PrincipalDep = Annotated[Principal, Depends(get_principal)]
 
-    def _check(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
+
+def require(*roles: KeyRole | str) -> Callable[..., Principal]:
+    """Dependency factory: the route is for callers with one of ``roles`` (403 otherwise); a
+    drifter key only for its own ``{drifter_id}``. Every route but the public ones has one
+    (:func:`check_policies`)."""
+    if not roles:
+        raise ValueError("require() needs at least one role")
+    allowed = tuple(KeyRole(r) for r in roles)
+
+    def _check(
+        request: Request,
+        principal: PrincipalDep,
+        _: Annotated[HTTPAuthorizationCredentials | None, Security(bearer_scheme)],
+    ) -> Principal:
+        authorize(principal, allowed, drifter_id=request.path_params.get("drifter_id"))
         return principal
 
-    _check.__name__ = f"require_{'_'.join(roles) or 'any'}"
+    _check.__name__ = f"require_{'_'.join(allowed)}"
+    _check.roles = frozenset(allowed)  # type: ignore[attr-defined]
     return _check
+
+
+@dataclass(frozen=True)
+class RoutePolicy:
+    path: str
+    methods: frozenset[str]
+    roles: frozenset[KeyRole] | None  #: ``None``: a public route
+
+
+def route_policies(app: FastAPI) -> list[RoutePolicy]:
+    """Who may call each route of ``app`` (its :func:`require`, with the router's)."""
+    policies = []
+    for route in iter_route_contexts(app.routes):
+        if not isinstance(route.original_route, APIRoute):
+            continue
+        found = [d.dependency.roles for d in route.dependencies if hasattr(d.dependency, "roles")]
+        policies.append(RoutePolicy(route.path, frozenset(route.methods or ()), found[0] if found else None))
+    return policies
+
+
+def check_policies(app: FastAPI) -> None:
+    """Every route is public (:data:`service.auth.PUBLIC_PATHS`) or states who may call it, and
+    a route open to drifter keys names the drifter in its path; ``RuntimeError`` otherwise."""
+    for policy in route_policies(app):
+        if is_public(policy.path) != (policy.roles is None):
+            what = "is public but requires a role" if policy.roles else "states no role: add Depends(require(...))"
+            raise RuntimeError(f"{sorted(policy.methods)} {policy.path} {what}")
+        if policy.roles and KeyRole.drifter in policy.roles and "{drifter_id}" not in policy.path:
+            raise RuntimeError(f"{policy.path} is open to drifter keys but names no drifter")

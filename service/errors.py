@@ -80,6 +80,19 @@ class ServiceError(Exception):
         self.extensions = {k: v for k, v in extensions.items() if v is not None}
 
 
+class Unauthorized(ServiceError):
+    """No API key, or one that is unknown, revoked or malformed (``WWW-Authenticate`` in
+    ``headers``)."""
+
+    status, slug, title = 401, "unauthorized", "Authentication required"
+
+
+class Forbidden(ServiceError):
+    """A valid API key without the role, or a drifter key used for another drifter."""
+
+    status, slug, title = 403, "forbidden", "Not allowed"
+
+
 class NotFound(ServiceError):
     status, slug, title = 404, "not-found", "Not found"
 
@@ -122,6 +135,10 @@ class InvalidModelArtifact(ServiceError):
 
 class InvalidInput(ServiceError):
     status, slug, title = 422, "invalid-input", "Invalid input"
+
+
+class LogInFuture(ServiceError):
+    status, slug, title = 422, "log-in-future", "Log ends in the future"
 
 
 class InvalidRequest(ServiceError):

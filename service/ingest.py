@@ -19,11 +19,13 @@ result, so a log is processed into one stored result even under concurrent dupli
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
-import re
+import threading
 import time
 import uuid
+from collections import OrderedDict
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
@@ -34,15 +36,18 @@ from sqlalchemy import insert, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
+from sqlalchemy.sql.elements import ColumnElement
 
 from driftloc.errors import ImpossibleLogError, LogError
 from driftloc.hmm import Track, localize
-from driftloc.log import LOG_ID_MAX_LENGTH, LOG_ID_PATTERN, CompassLog
+from driftloc.log import CompassLog
+from service.auth import UPLOAD_ROLES, Principal, authorize, missing_key
 from service.db import dialect_insert, utcnow
 from service.errors import (
     InvalidInput,
     InvalidRequest,
     LogConflict,
+    LogInFuture,
     LogInProgress,
     LogRejected,
     NoMatchingModel,
@@ -51,14 +56,12 @@ from service.errors import (
     problem_for,
 )
 from service.fleet import log_outs
+from service.keys import authenticate
 from service.models import Drifter, Log, LogStatus, ModelRecord, Region, TrackPoint
 from service.registry import LoadedModel, ModelRegistry
-from service.schemas import LogOut, PointOut, RegionOut, end_time, log_path
+from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, end_time, log_path
 
 log = logging.getLogger(__name__)
-
-_ID_RE = re.compile(LOG_ID_PATTERN)
-
 
 @dataclass(frozen=True)
 class IngestOptions:
@@ -68,6 +71,7 @@ class IngestOptions:
     inflight_wait_s: float = 20.0
     poll_s: float = 0.01
     numba_threads: int = 1  #: threads of one localization (requests run in parallel anyway)
+    max_future_s: float | None = 3600.0  #: how far in the future a log may end (clock skew)
 
 
 @dataclass(frozen=True)
@@ -99,36 +103,47 @@ def ingest_upload(
     max_steps: int,
     options: IngestOptions = IngestOptions(),
     api_key: str | None = None,
+    principal: Principal | None = None,
 ) -> IngestResult:
-    """Parse an uploaded JSON log and :func:`ingest_log` it: what a gateway calls with the bytes
-    it received (stored verbatim as ``raw``).
+    """Authorize, parse an uploaded JSON log and :func:`ingest_log` it: what a gateway calls
+    with the bytes it received (stored verbatim as ``raw``).
 
-    ``api_key`` is the credential the upload carried (a zenoh attachment or payload envelope;
-    HTTP has its ``Authorization`` header): the seam for access control (issue 6), which checks
-    it here; until then it is accepted unchecked.
+    The caller is ``principal`` when the gateway authenticated it already (HTTP: the
+    ``Authorization`` header, by :class:`service.auth.AuthMiddleware`); otherwise ``api_key``,
+    the key the upload carried (zenoh: its attachment or envelope), is authenticated here
+    (:class:`~service.errors.Unauthorized` without a valid one). Either way only an admin key or
+    the drifter key of ``drifter_id`` may upload (:class:`~service.errors.Forbidden`); nothing
+    is parsed or stored before that.
     """
+    if principal is None:
+        if not api_key:
+            raise missing_key()
+        principal = authenticate(session, api_key)
+    authorize(principal, UPLOAD_ROLES, drifter_id=drifter_id)
     compass_log = parse_upload(raw, max_steps)
     return ingest_log(session, registry, drifter_id, compass_log,
                       raw=raw.decode("utf-8", "replace"), options=options)
 
 
-def check_drifter_id(drifter_id: str) -> None:
-    if not (0 < len(drifter_id) <= LOG_ID_MAX_LENGTH and _ID_RE.match(drifter_id)):
-        raise InvalidInput(
-            f"drifter id {drifter_id[:LOG_ID_MAX_LENGTH]!r} must be 1-{LOG_ID_MAX_LENGTH} "
-            "letters, digits, '.', '_' or '-', starting with a letter or digit"
-        )
-
-
-def check_times(compass_log: CompassLog) -> None:
+def check_times(compass_log: CompassLog, max_future_s: float | None = None) -> None:
+    """:class:`InvalidInput` for a log ending after the year 9999; :class:`LogInFuture` for one
+    whose last position lies more than ``max_future_s`` ahead of now (a drifter posts a log
+    after surfacing: its readings are in the past; the slack absorbs clock skew)."""
     try:
-        end_time(compass_log.start_time, compass_log.n_steps, compass_log.interval_s)
+        end = end_time(compass_log.start_time, compass_log.n_steps, compass_log.interval_s)
     except OverflowError:
         raise InvalidInput(
             f"log {compass_log.log_id!r} would end after the year 9999: "
             f"{compass_log.n_steps} readings every {compass_log.interval_s:g} s "
             f"from {compass_log.start_time.isoformat()}"
         ) from None
+    if max_future_s is not None and end > utcnow() + timedelta(seconds=max_future_s):
+        raise LogInFuture(
+            f"log {compass_log.log_id!r} ends at {end.isoformat().replace('+00:00', 'Z')} "
+            f"({compass_log.n_steps} readings every {compass_log.interval_s:g} s from "
+            f"{compass_log.start_time.isoformat().replace('+00:00', 'Z')}), in the future: "
+            "check the start_time and the drifter's clock"
+        )
 
 
 def ingest_log(
@@ -148,7 +163,7 @@ def ingest_log(
     :class:`LogConflict`, :class:`LogInProgress`, :class:`StoredProblem` for re-uploads.
     """
     check_drifter_id(drifter_id)
-    check_times(compass_log)
+    check_times(compass_log, options.max_future_s)
     digest = content_hash(compass_log)
     token = uuid.uuid4().hex
     row = _store_received(session, drifter_id, compass_log, raw, digest, token, options.lease_s)
@@ -229,22 +244,58 @@ def _resume(
         delay = min(2 * delay, 0.2)
 
 
+class AbandonedLeases:
+    """Lease tokens this process gave up without being able to release them (the database went
+    away while it processed the log): their logs may be taken over at once (a retry of the
+    upload, the recovery sweep) instead of after the lease expires. Bounded; thread-safe."""
+
+    def __init__(self, size: int = 10_000) -> None:
+        self.size = size
+        self._tokens: OrderedDict[str, None] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def add(self, token: str) -> None:
+        with self._lock:
+            self._tokens[token] = None
+            while len(self._tokens) > self.size:
+                self._tokens.popitem(last=False)
+
+    def discard(self, token: str | None) -> None:
+        with self._lock:
+            self._tokens.pop(token or "", None)
+
+    def tokens(self) -> list[str]:
+        with self._lock:
+            return list(self._tokens)
+
+
+#: per process: a token is a random uuid, so no other process holds the same
+ABANDONED = AbandonedLeases()
+
+
+def takeable() -> ColumnElement[bool]:
+    """A log's lease is free: never taken, released, expired, or abandoned by this process."""
+    free = [Log.lease_until.is_(None), Log.lease_until < utcnow()]
+    if tokens := ABANDONED.tokens():
+        free.append(Log.lease_token.in_(tokens))
+    return or_(*free)
+
+
 def claim(session: Session, row: Log, lease_s: float) -> str | None:
     """Take the lease of a ``received`` log nobody holds (or whose holder died) or of an
     ``unmatched`` log; the new token, or ``None`` if another request holds it."""
     token = uuid.uuid4().hex
     res = session.execute(
         update(Log)
-        .where(
-            Log.id == row.id,
-            Log.status.in_([LogStatus.received, LogStatus.unmatched]),
-            or_(Log.lease_until.is_(None), Log.lease_until < utcnow()),
-        )
+        .where(Log.id == row.id, Log.status.in_([LogStatus.received, LogStatus.unmatched]), takeable())
         .values(lease_token=token, lease_until=_lease_until(lease_s)),
         execution_options={"synchronize_session": False},
     )
     session.commit()
-    return token if res.rowcount == 1 else None
+    if res.rowcount != 1:
+        return None
+    ABANDONED.discard(row.lease_token)
+    return token
 
 
 def reprocess_log(
@@ -337,10 +388,12 @@ def _release(session: Session, row: Log, token: str) -> None:
             .values(lease_token=None, lease_until=None)
         )
         session.commit()
-    except Exception:  # the database may be what failed; the lease then simply expires
-        session.rollback()
+    except Exception:  # the database may be what failed: this process may take it over again
+        ABANDONED.add(token)
         log.warning("could not release the lease of log %s/%s", row.drifter_id, row.log_id,
                     exc_info=True)
+        with contextlib.suppress(Exception):
+            session.rollback()
 
 
 def _utc_list(times: np.ndarray) -> list[datetime]:

@@ -4,9 +4,12 @@ the tests that need a real server (not part of serving)."""
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 from collections.abc import Iterator, Mapping
@@ -44,25 +47,55 @@ def scratch_database(server_url: str | None, sqlite_dir: Path) -> Iterator[str]:
         admin.dispose()
 
 
+_ADMIN_KEY = re.compile(r"^\s+(dlk_[0-9a-f]{12}_[A-Za-z0-9_-]{43})\s*$", re.MULTILINE)
+
+
 @dataclass(frozen=True)
 class LocalService:
     base_url: str
     pid: int
+    stderr_path: Path  #: the server's standard error (its log), kept in a file
 
     def cpu_seconds(self) -> float:
         """CPU time (user + system) used so far by the server and its worker processes."""
         return _tree_cpu(self.pid)
+
+    def rss_bytes(self) -> int:
+        """Resident memory of the server and its worker processes now."""
+        return _tree_rss(self.pid)
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text(errors="replace")
+
+    def bootstrap_key(self) -> str | None:
+        """The admin key a first start printed (embedded default), if it did."""
+        m = _ADMIN_KEY.search(self.stderr())
+        return m.group(1) if m else None
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
 
 
 def _tree_cpu(pid: int) -> float:
     tick = os.sysconf("SC_CLK_TCK")
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
     except OSError:
         return 0.0
     own = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
-    return own + sum(_tree_cpu(int(c)) for c in children)
+    return own + sum(_tree_cpu(c) for c in _children(pid))
+
+
+def _tree_rss(pid: int) -> int:
+    try:
+        pages = int(Path(f"/proc/{pid}/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return 0
+    return pages * os.sysconf("SC_PAGE_SIZE") + sum(_tree_rss(c) for c in _children(pid))
 
 
 @contextmanager
@@ -74,16 +107,19 @@ def running_service(
     it once ``/readyz`` answers 200, and stops it afterwards."""
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-         str(port), "--workers", str(workers), "--no-access-log", "--log-level", "warning"],
-        env=dict(env), cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )
+    log_dir = Path(tempfile.mkdtemp(prefix="driftloc-server-"))
+    stderr_path = log_dir / "stderr.log"
+    with stderr_path.open("wb") as err_file:  # a file, not a pipe nobody reads: it never fills up
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
+             str(port), "--workers", str(workers), "--no-access-log", "--log-level", "warning"],
+            env=dict(env), cwd=cwd, stdout=subprocess.DEVNULL, stderr=err_file,
+        )
     try:
         deadline = time.monotonic() + timeout_s
         while True:
             if proc.poll() is not None:
-                err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+                err = stderr_path.read_text(errors="replace")
                 raise RuntimeError(f"the service exited with {proc.returncode}: {err[-3000:]}")
             try:
                 if httpx.get(f"{base}/readyz", timeout=2.0).status_code == 200:
@@ -93,7 +129,7 @@ def running_service(
             if time.monotonic() > deadline:
                 raise TimeoutError(f"the service was not ready within {timeout_s:g} s")
             time.sleep(0.2)
-        yield LocalService(base_url=base, pid=proc.pid)
+        yield LocalService(base_url=base, pid=proc.pid, stderr_path=stderr_path)
     finally:
         proc.terminate()
         try:
@@ -101,3 +137,4 @@ def running_service(
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+        shutil.rmtree(log_dir, ignore_errors=True)

@@ -48,6 +48,12 @@ class ModelStatus(StrEnum):
     inactive = "inactive"
 
 
+class KeyRole(StrEnum):
+    drifter = "drifter"  #: uploads logs for its own drifter id only
+    operator = "operator"  #: reads tracks, drifters, logs, models and jobs
+    admin = "admin"  #: everything, including registering models and queuing rebuilds
+
+
 class JobState(StrEnum):
     queued = "queued"
     running = "running"
@@ -205,3 +211,26 @@ class ForecastFile(Base):
     size: Mapped[int] = mapped_column(BigInteger)
     seen_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"))
+
+
+class ApiKey(Base):
+    """An API key: its public id (the prefix of the key, for lookup and for logs), the sha256 of
+    the whole key (the key itself is never stored), its role and, for a drifter key, the one
+    drifter it may upload for."""
+
+    __tablename__ = "api_keys"
+    __table_args__ = (
+        CheckConstraint(_in("role", KeyRole), name="role"),
+        CheckConstraint(
+            "(role = 'drifter' AND drifter_id IS NOT NULL) OR (role <> 'drifter' AND drifter_id IS NULL)",
+            name="drifter_scope",
+        ),
+    )
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    key_sha256: Mapped[str] = mapped_column(String(64))
+    role: Mapped[str] = mapped_column(String(16))
+    drifter_id: Mapped[str | None] = mapped_column(String(ID_LENGTH))
+    name: Mapped[str | None] = mapped_column(String(200))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime())

@@ -16,7 +16,9 @@ from pydantic.json_schema import models_json_schema
 
 from driftloc.compass import SYMBOLS
 from driftloc.log import CompassLog
-from service.errors import Problem
+from service.deps import route_policies
+from service.errors import Problem, problem_responses
+from service.models import KeyRole
 
 SPEC_PATH = Path(__file__).resolve().parent.parent / "openapi" / "openapi.json"
 
@@ -34,7 +36,29 @@ def build_openapi(app: FastAPI) -> dict[str, Any]:
     schemas = spec.setdefault("components", {}).setdefault("schemas", {})
     schemas.update(extra["$defs"])
     schemas["CompassLog"]["properties"]["compass"] = compass_schema()
+    _document_access(app, spec)
     return spec
+
+
+def _document_access(app: FastAPI, spec: dict[str, Any]) -> None:
+    """Each operation that takes an API key names its roles (``x-roles`` and a line of its
+    description) and may answer 401 (no or bad key) and 403 (wrong role, another drifter)."""
+    auth = problem_responses(401, 403)
+    auth[401]["headers"] = {"WWW-Authenticate": {"schema": {"type": "string"}}}
+    for policy in route_policies(app):
+        if policy.roles is None:
+            continue
+        names = [r.value for r in KeyRole if r in policy.roles]
+        own = " (a drifter key for its own drifter only)" if KeyRole.drifter in policy.roles else ""
+        for method in policy.methods:
+            op = spec["paths"].get(policy.path, {}).get(method.lower())
+            if op is None:
+                continue
+            op["x-roles"] = names
+            op["description"] = f"{op.get('description', '')}\n\nAPI key roles: {', '.join(names)}{own}.".lstrip()
+            responses = op.setdefault("responses", {})
+            for status, response in auth.items():
+                responses.setdefault(str(status), response)
 
 
 def _any_case(word: str) -> str:

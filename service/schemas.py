@@ -6,13 +6,14 @@ responses are built from ORM rows with ``from_row`` constructors, so routers sta
 
 from __future__ import annotations
 
+import re
 from datetime import datetime, timedelta
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from driftloc.log import LOG_ID_MAX_LENGTH, LOG_ID_PATTERN
-from service.errors import Problem
+from service.errors import InvalidInput, Problem
 from service.models import Drifter, Log, LogStatus, ModelRecord, ModelStatus, Region, TrackPoint
 
 #: drifter ids follow the same rule as log ids (letters, digits, '.', '_', '-')
@@ -21,6 +22,18 @@ DrifterId = Annotated[
 ]
 LogId = DrifterId
 T = TypeVar("T")
+
+
+_ID_RE = re.compile(LOG_ID_PATTERN)
+
+
+def check_drifter_id(drifter_id: str) -> None:
+    """:class:`InvalidInput` unless ``drifter_id`` is a valid drifter id (as :data:`DrifterId`)."""
+    if not (0 < len(drifter_id) <= LOG_ID_MAX_LENGTH and _ID_RE.match(drifter_id)):
+        raise InvalidInput(
+            f"drifter id {drifter_id[:LOG_ID_MAX_LENGTH]!r} must be 1-{LOG_ID_MAX_LENGTH} "
+            "letters, digits, '.', '_' or '-', starting with a letter or digit"
+        )
 
 
 def end_time(start: datetime, n_steps: int, interval_s: float) -> datetime:

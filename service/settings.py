@@ -42,8 +42,22 @@ class Settings(BaseSettings):
         "concurrent requests; raise it for very large models)"
     )
     db_pool_size: int = Field(8, ge=1, description="database connections kept per process")
-    api_keys_file: Path | None = Field(
-        None, description="API keys file (placeholder: access control arrives with issue 6)"
+    api_key_cache_s: float = Field(
+        5.0, ge=0, description="seconds a process remembers a valid API key (a revoked key stops "
+        "working within this time; 0: look every key up in the database)"
+    )
+    bootstrap_admin_key: bool | None = Field(
+        None,
+        description="on the first start (no API key ever created), create one admin key and print "
+        "it once; default: only for SQLite",
+    )
+    recovery_interval_s: float = Field(
+        30.0, ge=0, description="how often each API process looks for logs whose upload died before "
+        "their track was stored (and at start); 0: never"
+    )
+    max_future_s: float = Field(
+        3600.0, ge=0, description="how far in the future a log's last position may lie (clock skew); "
+        "later is refused with 422"
     )
     max_body_bytes: int = Field(
         2_000_000, ge=1024, description="largest request body accepted (413 above)"
@@ -131,6 +145,10 @@ class Settings(BaseSettings):
     @property
     def should_bootstrap(self) -> bool:
         return self.is_sqlite if self.bootstrap_sample is None else self.bootstrap_sample
+
+    @property
+    def should_bootstrap_admin_key(self) -> bool:
+        return self.is_sqlite if self.bootstrap_admin_key is None else self.bootstrap_admin_key
 
 
 @lru_cache(maxsize=1)

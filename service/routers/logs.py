@@ -10,7 +10,8 @@ from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from sqlalchemy.orm import Session
 
 from service import fleet, tracks
-from service.deps import Services, ServicesDep, SessionDep, require
+from service.auth import Principal
+from service.deps import PrincipalDep, Services, ServicesDep, SessionDep, require
 from service.errors import problem_responses
 from service.ingest import IngestResult, ingest_upload
 from service.pagination import page
@@ -29,8 +30,8 @@ _LOG_BODY: dict[str, Any] = {
 }
 
 
-def _ingest(services: Services, session: Session, drifter_id: str, raw: bytes) -> IngestResult:
-    return ingest_upload(session, services.registry, drifter_id, raw,
+def _ingest(services: Services, session: Session, principal: Principal, drifter_id: str, raw: bytes) -> IngestResult:
+    return ingest_upload(session, services.registry, drifter_id, raw, principal=principal,
                          max_steps=services.settings.max_log_steps, options=services.ingest_options)
 
 
@@ -53,7 +54,7 @@ def _ingest(services: Services, session: Session, drifter_id: str, raw: bytes) -
 )
 async def post_log(
     drifter_id: DrifterIdPath, request: Request, response: Response, services: ServicesDep,
-    session: SessionDep,
+    session: SessionDep, principal: PrincipalDep,
 ) -> LogOut:
     """Localize a compass log and store it with its track.
 
@@ -61,11 +62,11 @@ async def post_log(
     whose valid window contains ``start_time``. Without one the answer is 422 naming what is
     missing (``missing``: region, depth, date) and the log is stored as ``unmatched``. Posting
     the same ``log_id`` again with the same content returns the stored result; other content
-    under the same ``log_id`` is 409.
+    under the same ``log_id`` is 409. Needs the drifter's own key, or an admin key.
     """
     raw = await request.body()
     result = await anyio.to_thread.run_sync(
-        partial(_ingest, services, session, drifter_id, raw), limiter=services.limiter
+        partial(_ingest, services, session, principal, drifter_id, raw), limiter=services.limiter
     )
     response.headers["Location"] = result.log.url
     if result.replayed:

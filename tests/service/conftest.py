@@ -23,6 +23,7 @@ from driftloc.simulate import simulate_chain
 from service.app import create_app, make_services
 from service.db import make_engine
 from service.deps import Services
+from service.keys import create_key
 from service.localserver import scratch_database
 from service.migrate import upgrade
 from service.sample import register_sample
@@ -63,7 +64,7 @@ def database_url(service_dir: Path) -> Iterator[str]:
 def settings(database_url: str, service_dir: Path) -> Settings:
     return Settings(
         database_url=database_url, model_dir=service_dir / "models", max_body_bytes=200_000,
-        max_log_steps=5_000, inflight_wait_s=10.0, _env_file=None,
+        max_log_steps=5_000, inflight_wait_s=10.0, api_key_cache_s=0.0, _env_file=None,
     )
 
 
@@ -86,10 +87,67 @@ def sample_model(app: FastAPI) -> Model:
     return load_model(record.artifact_path)
 
 
+def bearer(key: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {key}"}
+
+
 @pytest.fixture
-async def client(app: FastAPI) -> AsyncIterator[httpx.AsyncClient]:
+def bearer_header() -> Callable[[str], dict[str, str]]:
+    """``bearer_header(key)``: ``{"Authorization": "Bearer <key>"}``."""
+    return bearer
+
+
+@pytest.fixture(scope="session")
+def api_keys(app: FastAPI) -> dict[str, str]:
+    """One admin and one operator key (``api_keys["admin"]``, ``api_keys["operator"]``)."""
+    with app.state.services.sessions() as session:
+        return {role: create_key(session, role, name=f"tests: {role}").key for role in ("admin", "operator")}
+
+
+@pytest.fixture
+def drifter_key(app: FastAPI) -> Callable[[str], str]:
+    """``drifter_key(drifter_id)``: a new drifter key for that drifter."""
+
+    def _make(drifter_id: str) -> str:
+        with app.state.services.sessions() as session:
+            return create_key(session, "drifter", drifter_id=drifter_id).key
+
+    return _make
+
+
+@pytest.fixture
+def auth(api_keys: dict[str, str], drifter_key: Callable[[str], str]) -> Callable[..., dict[str, str]]:
+    """``auth("operator")``, ``auth("drifter", drifter_id)``: the Authorization header of a key."""
+
+    def _headers(role: str, drifter_id: str | None = None) -> dict[str, str]:
+        return bearer(drifter_key(drifter_id) if role == "drifter" else api_keys[role])
+
+    return _headers
+
+
+def _asgi_client(app: FastAPI, key: str | None = None) -> httpx.AsyncClient:
     transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
-    async with httpx.AsyncClient(transport=transport, base_url="http://service.test") as c:
+    return httpx.AsyncClient(transport=transport, base_url="http://service.test", headers=bearer(key) if key else None)
+
+
+@pytest.fixture
+def asgi_client() -> Callable[..., httpx.AsyncClient]:
+    """``asgi_client(app, key=None)``: an httpx client of ``app`` in process, sending ``key``
+    (if any) as the bearer token (use it as ``async with``)."""
+    return _asgi_client
+
+
+@pytest.fixture
+async def client(app: FastAPI, api_keys: dict[str, str]) -> AsyncIterator[httpx.AsyncClient]:
+    """A client with the admin key (override per request with ``headers=auth(...)``)."""
+    async with _asgi_client(app, api_keys["admin"]) as c:
+        yield c
+
+
+@pytest.fixture
+async def anon_client(app: FastAPI) -> AsyncIterator[httpx.AsyncClient]:
+    """A client sending no key."""
+    async with _asgi_client(app) as c:
         yield c
 
 

@@ -11,12 +11,15 @@ from __future__ import annotations
 import os
 import shutil
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 
+from service.db import make_engine, make_sessionmaker
+from service.keys import create_key
 from service.localserver import LocalService, running_service, scratch_database
 
 CHROMIUM_ARGS = [
@@ -58,9 +61,17 @@ def browser_context(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
             context.close()
 
 
+@dataclass(frozen=True)
+class Live:
+    service: LocalService
+    admin: dict[str, str]  #: Authorization header of the admin key the first start printed
+    operator_key: str
+
+
 @pytest.fixture(scope="module")
-def live_service(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalService]:
-    """The service as operators run it; the sample model already built by the ``app`` fixture."""
+def live_service(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    """The service as operators run it (its first start prints an admin key); the sample model
+    already built by the ``app`` fixture; an operator key for the page."""
     tmp = tmp_path_factory.mktemp("dashboard")
     with scratch_database(None, tmp) as url:
         env = {
@@ -70,7 +81,13 @@ def live_service(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Ite
             "DRIFTLOC_BOOTSTRAP_SAMPLE": "true",
         }
         with running_service(env, cwd=tmp) as service:
-            yield service
+            admin = service.bootstrap_key()
+            assert admin, service.stderr()
+            engine = make_engine(url, pool_size=1)
+            with make_sessionmaker(engine)() as session:
+                operator = create_key(session, "operator", name="dashboard test").key
+            engine.dispose()
+            yield Live(service, {"Authorization": f"Bearer {admin}"}, operator)
 
 
 def save_screenshot(page: Any, path: Path) -> None:
@@ -82,22 +99,22 @@ def save_screenshot(page: Any, path: Path) -> None:
         shutil.copyfile(path, Path(target).with_name(path.name))
 
 
-def cells_of(base: str, posted: dict[str, Any]) -> list[dict[str, Any]]:
-    return httpx.get(f"{base}/models/{posted['model_id']}/cells", timeout=30).json()["features"]
+def cells_of(base: str, posted: dict[str, Any], headers: dict[str, str]) -> list[dict[str, Any]]:
+    return httpx.get(f"{base}/models/{posted['model_id']}/cells", headers=headers, timeout=30).json()["features"]
 
 
 def test_dashboard_shows_the_fleet_and_a_drifters_panel(browser_context, live_service, make_log, tmp_path):
-    base = live_service.base_url
+    base = live_service.service.base_url
+    admin = live_service.admin
     drifter = "drifter-7"
     log = make_log(7, steps=40)
-    r = httpx.post(f"{base}/drifters/{drifter}/logs", json=log.model_dump(mode="json"), timeout=60)
+    r = httpx.post(f"{base}/drifters/{drifter}/logs", json=log.model_dump(mode="json"), headers=admin, timeout=60)
     assert r.status_code == 201, r.text
     posted = r.json()
     second = make_log(8, steps=25, log_id="dive-2")
-    assert (
-        httpx.post(f"{base}/drifters/glider-3/logs", json=second.model_dump(mode="json"), timeout=60).status_code == 201
-    )
-    track = httpx.get(f"{base}/drifters/{drifter}/track").json()
+    r = httpx.post(f"{base}/drifters/glider-3/logs", json=second.model_dump(mode="json"), headers=admin, timeout=60)
+    assert r.status_code == 201
+    track = httpx.get(f"{base}/drifters/{drifter}/track", headers=admin).json()
 
     page = browser_context.new_page()
     page.set_default_timeout(TIMEOUT_MS)
@@ -117,13 +134,21 @@ def test_dashboard_shows_the_fleet_and_a_drifters_panel(browser_context, live_se
 
     page.route("**/*", only_loopback)
     page.goto(f"{base}/")
+    # the page itself is open, its data is not: it asks for a key, and sends the one entered
+    page.wait_for_selector('body[data-state="needs-key"]')
+    api_headers.clear()
+    page.fill("#api-key", live_service.operator_key)
+    page.click('#key-form button[type="submit"]')
     page.wait_for_selector('body[data-state="ready"]')
+    bearer = f"Bearer {live_service.operator_key}"
+    assert api_headers and all(h.get("authorization") == bearer for h in api_headers)
+    assert page.evaluate("sessionStorage.getItem('driftloc.apiKey')") == live_service.operator_key
 
     # the model selector offers the registered model; its regions are drawn, the coastline
     # (excluded cells) among them
     assert page.input_value("#model-window") == posted["model_id"]
     assert page.input_value("#model-depth") == "0"
-    regions = httpx.get(f"{base}/models/{posted['model_id']}/regions").json()
+    regions = httpx.get(f"{base}/models/{posted['model_id']}/regions", headers=admin).json()
     labels = page.eval_on_selector_all('[data-role="region"]', "els => els.map(e => e.dataset.label)")
     assert labels == [f["properties"]["label"] for f in regions["features"]] and "excluded" in labels
 
@@ -162,17 +187,15 @@ def test_dashboard_shows_the_fleet_and_a_drifters_panel(browser_context, live_se
 
     # shading the cells by their probability of ending in an attractor
     page.select_option("#shade", "B_1")
-    page.wait_for_function(f"document.querySelectorAll('[data-role=cell]').length === {len(cells_of(base, posted))}")
+    page.wait_for_function(f"document.querySelectorAll('[data-role=cell]').length === {len(cells_of(base, posted, admin))}")
     assert page.locator("#legend .legend-row", has_text="P(end in B_1)").count() == 1
     save_screenshot(page, tmp_path / "dashboard_absorption.png")
 
-    # an entered key travels as a bearer token (for when the API requires one: issue 6)
-    api_headers.clear()
-    page.fill("#api-key", "operator-key-123")
+    # a wrong key is refused (401) and the page asks for a key again
+    page.fill("#api-key", "dlk_000000000000_" + "x" * 43)
     page.click('#key-form button[type="submit"]')
-    page.wait_for_selector('body[data-state="ready"]')
-    assert api_headers and all(h.get("authorization") == "Bearer operator-key-123" for h in api_headers)
-    assert page.evaluate("sessionStorage.getItem('driftloc.apiKey')") == "operator-key-123"
+    page.wait_for_selector('body[data-state="needs-key"]')
+    errors[:] = [e for e in errors if "401" not in e]  # the browser logs the refused requests
 
     assert not errors, errors
     assert not outside, f"the page tried to load from outside: {outside}"

@@ -3,6 +3,7 @@ sample model, and accepts a log; ``migrate`` and ``openapi --check`` work."""
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -11,7 +12,8 @@ import pytest
 from sqlalchemy import inspect
 
 from service.cli import main
-from service.db import make_engine
+from service.db import make_engine, make_sessionmaker
+from service.errors import Unauthorized
 from service.localserver import running_service
 
 
@@ -21,12 +23,53 @@ def test_first_serve_on_sqlite_bootstraps_and_accepts_a_log(tmp_path: Path, make
                DRIFTLOC_MODEL_DIR=str(tmp_path / "models"))
     with running_service(env, cwd=tmp_path) as service:
         base = service.base_url
+        key = service.bootstrap_key()  # the first start printed one admin key
+        assert key, service.stderr()
         log = make_log(80, steps=10)
-        r = httpx.post(f"{base}/drifters/first/logs", json=log.model_dump(mode="json"), timeout=30)
+        assert httpx.post(f"{base}/drifters/first/logs", json=log.model_dump(mode="json"), timeout=30).status_code == 401
+        headers = {"Authorization": f"Bearer {key}"}
+        r = httpx.post(f"{base}/drifters/first/logs", json=log.model_dump(mode="json"), headers=headers, timeout=30)
         assert r.status_code == 201, r.text
-        r = httpx.get(f"{base}{r.json()['track_url']}", timeout=30)
+        r = httpx.get(f"{base}{r.json()['track_url']}", headers=headers, timeout=30)
         assert len(r.json()["geometry"]["coordinates"]) == 11
     assert any((tmp_path / "models").iterdir())  # the sample model was built there
+    with running_service(env, cwd=tmp_path) as again:  # printed once: not at the next start
+        assert again.bootstrap_key() is None
+        assert httpx.get(f"{again.base_url}/drifters", headers=headers, timeout=30).status_code == 200
+
+
+def test_keys_commands_create_list_and_revoke(new_database, monkeypatch, capsys):
+    from service.keys import authenticate
+    from service.settings import get_settings
+
+    with new_database() as url:
+        monkeypatch.setenv("DRIFTLOC_DATABASE_URL", url)
+        get_settings.cache_clear()
+        try:
+            assert main(["migrate"]) == 0
+            assert main(["keys", "create", "--role", "drifter", "--drifter", "d-7", "--name", "buoy 7"]) == 0
+            key = capsys.readouterr().out.strip()
+            assert key.startswith("dlk_") and "\n" not in key
+            assert main(["keys", "create", "--role", "drifter"]) == 1  # a drifter key names its drifter
+            assert "--drifter" in capsys.readouterr().err
+            assert main(["keys", "create", "--role", "operator", "--drifter", "d-7"]) == 1
+            assert main(["keys", "list", "--json"]) == 0
+            (row,) = json.loads(capsys.readouterr().out)
+            assert (row["role"], row["drifter_id"], row["name"], row["revoked_at"]) == ("drifter", "d-7", "buoy 7", None)
+            assert key not in json.dumps(row) and key.split("_")[1] == row["id"]
+
+            engine = make_engine(url, pool_size=1)
+            with make_sessionmaker(engine)() as s:
+                assert authenticate(s, key).drifter_id == "d-7"
+                assert main(["keys", "revoke", row["id"]]) == 0
+                with pytest.raises(Unauthorized):
+                    authenticate(s, key)
+            engine.dispose()
+            assert main(["keys", "revoke", "000000000000"]) == 1
+            assert main(["keys", "list"]) == 0 and row["id"] not in capsys.readouterr().out
+            assert main(["keys", "list", "--all"]) == 0 and row["id"] in capsys.readouterr().out
+        finally:
+            get_settings.cache_clear()
 
 
 def test_migrate_command_creates_the_schema(new_database, monkeypatch):

@@ -155,16 +155,13 @@ async def test_unexpected_errors_are_500_problems_without_internals(app, client,
     assert "secret" not in json.dumps(p)
 
 
-async def test_unreachable_database_is_503_with_retry_after(settings, make_log):
-    import httpx
-
+async def test_unreachable_database_is_503_with_retry_after(settings, make_log, api_keys, asgi_client):
     from service.app import create_app
 
     down = create_app(settings.model_copy(
         update={"database_url": "postgresql+psycopg://postgres@127.0.0.1:9/none"}))
     try:
-        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=down),
-                                     base_url="http://t") as c:
+        async with asgi_client(down, api_keys["admin"]) as c:  # the key cannot be checked: 503
             for r in (await c.get("/drifters"),
                       await c.post("/drifters/d1/logs", json=valid(make_log)),
                       await c.get("/readyz")):

@@ -66,7 +66,7 @@ async def test_health_and_readiness(client):
     assert r.json()["models_loaded"] >= 1 and r.json()["models_registered"] >= 1
 
 
-async def test_a_model_is_read_from_disk_once_per_process(settings, make_log, monkeypatch):
+async def test_a_model_is_read_from_disk_once_per_process(settings, make_log, monkeypatch, api_keys, asgi_client):
     import service.registry as registry
 
     calls: list[str] = []
@@ -74,9 +74,8 @@ async def test_a_model_is_read_from_disk_once_per_process(settings, make_log, mo
     monkeypatch.setattr(registry, "load_model",
                         lambda path, **kw: calls.append(str(path)) or real(path, **kw))
     fresh = create_app(settings)  # its own, empty model cache
-    transport = httpx.ASGITransport(app=fresh)
     try:
-        async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+        async with asgi_client(fresh, api_keys["admin"]) as c:
             for seed in (70, 71, 72):
                 r = await c.post("/drifters/cache-check/logs", json=make_log(seed, steps=5).model_dump(mode="json"))
                 assert r.status_code == 201, r.text

@@ -25,6 +25,7 @@ from service.cli import main
 from service.db import utcnow
 from service.job_schemas import RebuildRequest
 from service.jobs import get_job
+from service.keys import create_key
 from service.models import Job, JobState, ModelRecord, ModelStatus
 from service.rebuild import KIND, DaskBuilder, InlineBuilder, RebuildJob, queue
 from service.sample import ensure_sample_model
@@ -58,10 +59,12 @@ def sample_record(app, fresh_services) -> ModelRecord:
 
 
 @pytest.fixture
-async def http(fresh_services) -> AsyncIterator[httpx.AsyncClient]:
+async def http(fresh_services, asgi_client) -> AsyncIterator[httpx.AsyncClient]:
+    """A client of an app on the fresh database, with an admin key of that database."""
     app = create_app(fresh_services.settings)
-    transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
-    async with httpx.AsyncClient(transport=transport, base_url="http://service.test") as c:
+    with fresh_services.sessions() as s:
+        admin = create_key(s, "admin").key
+    async with asgi_client(app, admin) as c:
         yield c
     app.state.services.engine.dispose()
 

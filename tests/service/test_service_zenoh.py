@@ -30,6 +30,12 @@ WAIT_S = 15.0  # deadline of every wait (they end as soon as the event happens)
 
 
 @pytest.fixture
+def key(api_keys) -> str:
+    """The key uploads carry (admin: any drifter id; access control is tested in test_service_auth)."""
+    return api_keys["admin"]
+
+
+@pytest.fixture
 def endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
 
@@ -71,7 +77,7 @@ def _without(doc: dict, *keys: str) -> dict:
 
 
 async def test_log_over_zenoh_is_answered_like_http_and_its_track_read_over_http(
-    app, client, drifter, drifter_id, make_log
+    app, client, drifter, drifter_id, make_log, key
 ):
     log = make_log(90, steps=20)
     published: queue.Queue[dict] = queue.Queue()
@@ -79,7 +85,7 @@ async def test_log_over_zenoh_is_answered_like_http_and_its_track_read_over_http
         track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
     )
     try:
-        result = drifter.send(drifter_id, log.model_dump_json().encode(), timeout_s=WAIT_S)
+        result = drifter.send(drifter_id, log.model_dump_json().encode(), api_key=key, timeout_s=WAIT_S)
         summary = result.summary
         assert not result.replayed and summary["status"] == "done" and summary["n_steps"] == 20
         assert published.get(timeout=WAIT_S) == summary  # the new track summary, published
@@ -99,38 +105,38 @@ async def test_log_over_zenoh_is_answered_like_http_and_its_track_read_over_http
     assert _without(over_http, *volatile) == _without(summary, *volatile)
 
 
-async def test_duplicate_zenoh_uploads_are_stored_once(app, start_gateway, endpoint, drifter_id, make_log):
+async def test_duplicate_zenoh_uploads_are_stored_once(app, start_gateway, endpoint, drifter_id, make_log, key):
     # one pool thread: uploads are handled in the order they arrive, so the last answer comes
     # after every earlier upload was processed
     gateway = start_gateway(threads=1)
     payload = make_log(91, steps=12).model_dump_json().encode()
     with DrifterClient(client_options([endpoint])) as drifter:
         assert wait_for_gateway(drifter.session, WAIT_S) == [gateway_key(gateway.gateway_id)]
-        first = drifter.send(drifter_id, payload, timeout_s=WAIT_S)
-        drifter.put(drifter_id, payload, wait_s=WAIT_S)  # fire-and-forget duplicate
-        again = drifter.send(drifter_id, payload, timeout_s=WAIT_S)
+        first = drifter.send(drifter_id, payload, api_key=key, timeout_s=WAIT_S)
+        drifter.put(drifter_id, payload, api_key=key, wait_s=WAIT_S)  # fire-and-forget duplicate
+        again = drifter.send(drifter_id, payload, api_key=key, timeout_s=WAIT_S)
     assert not first.replayed and again.replayed
     assert again.summary == first.summary
     assert _stored(app, drifter_id) == 1
 
 
-async def test_concurrent_duplicate_zenoh_uploads_get_one_stored_result(app, drifter, drifter_id, make_log):
+async def test_concurrent_duplicate_zenoh_uploads_get_one_stored_result(app, drifter, drifter_id, make_log, key):
     payload = make_log(92, steps=12).model_dump_json().encode()
     with ThreadPoolExecutor(4) as pool:
-        results = list(pool.map(lambda _: drifter.send(drifter_id, payload, timeout_s=WAIT_S), range(4)))
+        results = list(pool.map(lambda _: drifter.send(drifter_id, payload, api_key=key, timeout_s=WAIT_S), range(4)))
     assert len({json.dumps(r.summary, sort_keys=True) for r in results}) == 1
     assert sum(not r.replayed for r in results) == 1
     assert _stored(app, drifter_id) == 1
 
 
-async def test_a_put_is_ingested_and_its_track_published(client, drifter, drifter_id, make_log):
+async def test_a_put_is_ingested_and_its_track_published(client, drifter, drifter_id, make_log, key):
     log = make_log(93, steps=8)
     published: queue.Queue[dict] = queue.Queue()
     subscriber = drifter.session.declare_subscriber(
         track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
     )
     try:
-        drifter.put(drifter_id, log.model_dump_json().encode(), wait_s=WAIT_S)
+        drifter.put(drifter_id, log.model_dump_json().encode(), api_key=key, wait_s=WAIT_S)
         summary = published.get(timeout=WAIT_S)
     finally:
         subscriber.undeclare()
@@ -139,7 +145,7 @@ async def test_a_put_is_ingested_and_its_track_published(client, drifter, drifte
 
 
 async def test_malformed_payloads_get_error_replies_and_the_gateway_keeps_serving(
-    app, client, drifter, drifter_id, make_log
+    app, client, drifter, drifter_id, make_log, key
 ):
     limit = app.state.services.settings.max_body_bytes
     cases: list[tuple[str, bytes, int, str]] = [
@@ -153,7 +159,7 @@ async def test_malformed_payloads_get_error_replies_and_the_gateway_keeps_servin
     ]
     for target, payload, status, slug in cases:
         with pytest.raises(UploadRefused) as refused:
-            drifter.send(target, payload, timeout_s=WAIT_S)
+            drifter.send(target, payload, api_key=key, timeout_s=WAIT_S)
         problem = refused.value.problem
         assert problem["status"] == status, problem
         assert problem["type"].endswith(slug) and problem["instance"] == log_key(target)
@@ -166,26 +172,28 @@ async def test_malformed_payloads_get_error_replies_and_the_gateway_keeps_servin
         )
     ).json()
     with pytest.raises(UploadRefused) as refused:
-        drifter.send(drifter_id, b'{"log_id": 5, "compass": []}', timeout_s=WAIT_S)
+        drifter.send(drifter_id, b'{"log_id": 5, "compass": []}', api_key=key, timeout_s=WAIT_S)
     assert _without(refused.value.problem, "instance") == _without(http, "instance")
 
-    drifter.put(drifter_id, b"\x00 a broken put", wait_s=WAIT_S)  # no answer, no crash
-    ok = drifter.send(drifter_id, make_log(95, steps=5).model_dump_json().encode(), timeout_s=WAIT_S)
+    drifter.put(drifter_id, b"\x00 a broken put", api_key=key, wait_s=WAIT_S)  # no answer, no crash
+    ok = drifter.send(drifter_id, make_log(95, steps=5).model_dump_json().encode(), api_key=key, timeout_s=WAIT_S)
     assert ok.summary["status"] == "done"
 
 
 async def test_no_matching_model_is_an_error_reply_and_the_log_is_stored_unmatched(
-    client, drifter, drifter_id, make_log
+    client, drifter, drifter_id, make_log, key
 ):
     log = make_log(96, steps=5, depth_m=50.0)
     with pytest.raises(UploadRefused) as refused:
-        drifter.send(drifter_id, log.model_dump_json().encode(), timeout_s=WAIT_S)
+        drifter.send(drifter_id, log.model_dump_json().encode(), api_key=key, timeout_s=WAIT_S)
     problem = refused.value.problem
     assert problem["status"] == 422 and problem["missing"] == ["depth"]
     assert (await client.get(problem["log_url"])).json()["status"] == "unmatched"
 
 
-async def test_api_key_from_the_attachment_or_the_envelope_reaches_ingest(monkeypatch, drifter, drifter_id, make_log):
+async def test_api_key_from_the_attachment_or_the_envelope_reaches_ingest(
+    monkeypatch, drifter, drifter_id, make_log, drifter_key, key
+):
     import service.gateway as gateway_module
 
     seen: list[str | None] = []
@@ -197,21 +205,24 @@ async def test_api_key_from_the_attachment_or_the_envelope_reaches_ingest(monkey
 
     monkeypatch.setattr(gateway_module, "ingest_upload", spy)
     bare = make_log(97, steps=4).model_dump_json().encode()
-    out = drifter.send(drifter_id, bare, api_key="Bearer k-attached", timeout_s=WAIT_S)
+    out = drifter.send(drifter_id, bare, api_key=f"Bearer {key}", timeout_s=WAIT_S)
     assert out.summary["status"] == "done"
-    envelope = {"api_key": "k-inside", "log": make_log(98, steps=4).model_dump(mode="json")}
+    own = drifter_key(drifter_id)
+    envelope = {"api_key": own, "log": make_log(98, steps=4).model_dump(mode="json")}
     out = drifter.send(drifter_id, json.dumps(envelope).encode(), timeout_s=WAIT_S)
     assert out.summary["log_id"] == "log-98"
-    assert seen == ["k-attached", "k-inside"]
+    assert seen == [key, own]
 
 
-async def test_client_waits_for_a_gateway_that_starts_later(app, endpoint, drifter_id, make_log):
+async def test_client_waits_for_a_gateway_that_starts_later(app, endpoint, drifter_id, make_log, key):
     session = ZenohOptions(mode="peer", listen=[endpoint], scouting=False).open()
     try:
         with DrifterClient(client_options([endpoint])) as drifter:
             answer: queue.Queue[Any] = queue.Queue()
             payload = make_log(99, steps=4).model_dump_json().encode()
-            sender = threading.Thread(target=lambda: answer.put(drifter.send(drifter_id, payload, wait_s=WAIT_S)))
+            sender = threading.Thread(
+                target=lambda: answer.put(drifter.send(drifter_id, payload, api_key=key, wait_s=WAIT_S))
+            )
             sender.start()
             with Gateway(app.state.services, session, gateway_id="late"):  # only now a queryable
                 sender.join(WAIT_S)
@@ -225,14 +236,15 @@ def test_client_without_a_gateway_gives_up(endpoint):
         DrifterClient(client_options([endpoint]), connect_timeout_s=0.3)  # nobody listens
 
 
-def test_send_log_command(drifter, drifter_id, endpoint, make_log, tmp_path: Path, capsys):
+def test_send_log_command(drifter, drifter_id, endpoint, make_log, tmp_path: Path, capsys, key):
     path = tmp_path / "log.json"
     path.write_text(make_log(100, steps=6).model_dump_json())
-    assert main(["send-log", "--zenoh", endpoint, "--drifter", drifter_id, str(path)]) == 0
+    key = ["--api-key", key]
+    assert main(["send-log", "--zenoh", endpoint, "--drifter", drifter_id, *key, str(path)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "done" and out["drifter_id"] == drifter_id
     path.write_text('{"log_id": "bad"}')
-    assert main(["send-log", "--zenoh", endpoint, "--drifter", drifter_id, str(path)]) == 1
+    assert main(["send-log", "--zenoh", endpoint, "--drifter", drifter_id, *key, str(path)]) == 1
     assert json.loads(capsys.readouterr().out)["status"] == 422
     silent = f"tcp/127.0.0.1:{free_port()}"
     assert main(["send-log", "--zenoh", silent, "--drifter", drifter_id, "--wait", "0.3", str(path)]) == 2

@@ -1,0 +1,108 @@
+"""Crash recovery of uploads: logs stored ``received`` whose request died before storing the track.
+
+An upload stores the log first (status ``received`` with a lease) and its track, region and
+status ``done`` later in one transaction. When the process is killed in between (or the database
+went away and the lease could not be given back), the log stays ``received``. This sweep — at
+start-up and then every ``recovery_interval_s`` in each API process — finds those whose lease
+expired (or that this process abandoned) and processes them with
+:func:`service.ingest.reprocess_log`: the lease decides who processes a log, so several
+processes sweeping at once, or a client retrying the upload meanwhile, still store one track.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+from pydantic import BaseModel
+from sqlalchemy import select
+from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.errors import LogRejected, NoMatchingModel, ServiceError
+from service.ingest import IngestOptions, reprocess_log, takeable
+from service.models import Log, LogStatus
+from service.registry import ModelRegistry
+
+log = logging.getLogger(__name__)
+
+
+class RecoveryCounts(BaseModel):
+    done: int = 0
+    unmatched: int = 0
+    failed: int = 0
+    skipped: int = 0  #: taken by someone else meanwhile, or not processable now (model unavailable)
+
+
+def stranded(session: Session, *, after_id: int = 0, limit: int = 100) -> list[Log]:
+    """``received`` logs whose lease is free (expired, released or abandoned), by id."""
+    rows = list(
+        session.scalars(
+            select(Log)
+            .where(Log.status == LogStatus.received, Log.id > after_id, takeable())
+            .order_by(Log.id)
+            .limit(limit)
+        )
+    )
+    session.commit()
+    return rows
+
+
+def recover(
+    sessions: sessionmaker[Session], registry: ModelRegistry, options: IngestOptions, *, batch: int = 100
+) -> RecoveryCounts:
+    """Process every stranded log once; what became of them."""
+    counts = RecoveryCounts()
+    last = 0
+    with sessions() as session:
+        while rows := stranded(session, after_id=last, limit=batch):
+            for row in rows:
+                last = row.id
+                try:
+                    out = reprocess_log(session, registry, row, options=options)
+                except NoMatchingModel:
+                    counts.unmatched += 1
+                except LogRejected:
+                    counts.failed += 1
+                except ServiceError as exc:
+                    log.warning("recovering log %s/%s: %s", row.drifter_id, row.log_id, exc.detail)
+                    counts.skipped += 1
+                else:
+                    if out is None:
+                        counts.skipped += 1
+                    else:
+                        counts.done += 1
+    return counts
+
+
+class RecoveryLoop:
+    """Runs :func:`recover` in a thread at start and then every ``interval_s`` until closed."""
+
+    def __init__(
+        self, sessions: sessionmaker[Session], registry: ModelRegistry, options: IngestOptions, interval_s: float
+    ) -> None:
+        self._args = (sessions, registry, options)
+        self.interval_s = interval_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="log-recovery", daemon=True)
+
+    def start(self) -> RecoveryLoop:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30)
+
+    def _run(self) -> None:
+        while True:
+            try:
+                counts = recover(*self._args)
+                if counts != RecoveryCounts():
+                    log.info("recovered stranded logs: %s", counts.model_dump())
+            except SQLAlchemyError:
+                log.warning("log recovery: database unavailable; trying again in %g s", self.interval_s)
+            except Exception:
+                log.exception("log recovery failed")
+            if self._stop.wait(self.interval_s):
+                return
