@@ -6,9 +6,10 @@ The CLI (``driftloc build``), the demo and the service's rebuild jobs all call
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time as _time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from driftloc.analysis import analyze
@@ -25,7 +26,7 @@ def default_name(roms: str | os.PathLike[str], depth: float) -> str:
 
 
 def build_model(
-    roms: str | os.PathLike[str],
+    roms: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     *,
     out: str | os.PathLike[str],
     depth: float = 0.0,
@@ -45,7 +46,7 @@ def build_model(
     """Build, analyse and save the model of one ROMS file at one depth.
 
     Args:
-        roms: ROMS NetCDF file.
+        roms: ROMS NetCDF file, or the files of one forecast (concatenated along time, read lazily).
         out: model directory to write (replaced atomically if it exists).
         depth: layer depth in metres (positive down).
         time: record to use (nearest); ``None`` = the first record, or all for ``time_varying``.
@@ -83,11 +84,13 @@ def build_model(
     stage(f"{chain.n} water cells, {chain.P[0].nnz} transitions; analysing")
     groups = analyze(chain.P[0])
     stage(f"{groups.n_attractors} attractors, {len(groups.transient_groups)} transient groups; saving")
+    files = [Path(roms)] if isinstance(roms, (str, os.PathLike)) else [Path(p) for p in roms]
+    digests = [sha256_file(f) for f in files]
     model = make_model(
         chain,
-        name=name or default_name(roms, depth),
-        source=str(Path(roms).name),
-        source_sha256=sha256_file(roms),
+        name=name or default_name(files[0], depth),
+        source=",".join(f.name for f in files),
+        source_sha256=digests[0] if len(files) == 1 else hashlib.sha256("".join(digests).encode()).hexdigest(),
         littoral=littoral,
         validity_s=validity_s,
         groups=groups,

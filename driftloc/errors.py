@@ -23,6 +23,10 @@ class RomsError(DriftlocError):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
 
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:
+        # keep the type across processes (Dask workers, process pools)
+        return (type(self), (self.path, self.problem))
+
 
 class ModelError(DriftlocError):
     """A model artifact is corrupt, tampered with, incompatible or not found."""
@@ -42,3 +46,6 @@ class ImpossibleLogError(DriftlocError):
     def __init__(self, step: int, message: str) -> None:
         self.step = step
         super().__init__(message)
+
+    def __reduce__(self) -> tuple[type, tuple[int, str]]:
+        return (type(self), (self.step, str(self)))

@@ -86,15 +86,53 @@ _UNIT_SECONDS = {
 TimeLike = datetime | np.datetime64 | str
 
 
-def open_roms(path: str | os.PathLike[str]) -> xr.Dataset:
-    """Open a ROMS NetCDF file (lazily, times left undecoded); a clear error if it is not one."""
+def open_roms(
+    path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    chunks: dict[str, int] | None = None,
+) -> xr.Dataset:
+    """Open a ROMS NetCDF file, or several files of one forecast concatenated along the time
+    axis, lazily (times left undecoded); a clear error naming the file if one is not readable.
+
+    ``chunks`` (e.g. ``{"ocean_time": 1}``) backs the variables with dask arrays, so a big
+    multi-file forecast is read one record at a time; multi-file sets always open with dask.
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        paths = [Path(p) for p in path]
+        if not paths:
+            raise RomsError("<no files>", "no forecast files given")
+        if len(paths) > 1:
+            for p in paths:
+                open_roms(p).close()  # each file readable, or the error names it
+            try:
+                return xr.open_mfdataset(
+                    paths,
+                    combine="nested",
+                    concat_dim=_time_dim_of(paths[0]),
+                    data_vars="minimal",
+                    coords="minimal",
+                    compat="override",
+                    join="override",
+                    decode_times=False,
+                    mask_and_scale=True,
+                    chunks=chunks or {},
+                )
+            except Exception as exc:
+                raise RomsError(
+                    paths[0], f"files do not combine into one forecast ({type(exc).__name__}: {exc})"
+                ) from exc
+        path = paths[0]
     path = Path(path)
     if not path.exists():
         raise RomsError(path, "file does not exist")
     try:
-        return xr.open_dataset(path, decode_times=False, mask_and_scale=True)
+        return xr.open_dataset(path, decode_times=False, mask_and_scale=True, chunks=chunks)
     except Exception as exc:  # netCDF4/h5 raise many types for truncated or foreign files
         raise RomsError(path, f"not a readable NetCDF file ({type(exc).__name__}: {exc})") from exc
+
+
+def _time_dim_of(path: Path) -> str:
+    with xr.open_dataset(path, decode_times=False) as ds:
+        return next((n for n in TIME_NAMES if n in ds.dims), "ocean_time")
 
 
 def decode_times(ds: xr.Dataset, source: object = "<dataset>") -> NDArray[np.datetime64]:
@@ -347,7 +385,7 @@ def _select_records(
 
 
 def read_layer(
-    source: str | os.PathLike[str] | xr.Dataset,
+    source: str | os.PathLike[str] | Sequence[str | os.PathLike[str]] | xr.Dataset,
     depth: float = 0.0,
     time: TimeLike | None = None,
     time_method: Literal["nearest", "linear"] = "nearest",
@@ -356,7 +394,8 @@ def read_layer(
     """Read the horizontal currents of one depth layer from a ROMS file.
 
     Args:
-        source: path of a ROMS history/average/forecast file, or an opened Dataset.
+        source: path of a ROMS history/average/forecast file, several paths of one forecast
+            (concatenated along time, opened lazily with dask), or an opened Dataset.
         depth: layer depth in metres, positive down; 0 is the surface (the top s-level).
         time: a datetime (or ISO string) to select one record; ``None`` keeps every record
             (the time series used by the time-varying chain).
@@ -378,8 +417,11 @@ def read_layer(
         )
     if isinstance(source, xr.Dataset):
         ds, name = source, str(source.encoding.get("source", "<dataset>"))
-    else:
+    elif isinstance(source, (str, os.PathLike)):
         ds, name = open_roms(source), str(source)
+    else:
+        files = [str(p) for p in source]
+        ds, name = open_roms(files), files[0] if len(files) == 1 else f"{files[0]} (+{len(files) - 1} files)"
     if grid is not None:
         gds = grid if isinstance(grid, xr.Dataset) else open_roms(grid)
         extra = {k: gds[k] for k in gds.variables if k not in ds.variables}
@@ -547,6 +589,4 @@ def read_series(paths: Sequence[str | os.PathLike[str]], depth: float = 0.0) -> 
     u = np.concatenate([lay.u for lay in layers])[order]
     v = np.concatenate([lay.v for lay in layers])[order]
     land = np.logical_or.reduce([lay.land for lay in layers])
-    return replace(
-        base, u=u, v=v, land=land, times=times[order], source=";".join(lay.source for lay in layers)
-    )
+    return replace(base, u=u, v=v, land=land, times=times[order], source=";".join(lay.source for lay in layers))

@@ -195,3 +195,36 @@ def test_truncated_and_foreign_files(tmp_path, wcofs_path):
         read_layer(tmp_path / "missing.nc")
     with pytest.raises(RomsError, match="depth must be"):
         read_layer(wcofs_path, depth=-5)
+
+
+def test_multi_file_forecast_reads_lazily_as_one_series(tmp_path, wcofs_path):
+    with xr.open_dataset(wcofs_path, decode_times=False) as ds:
+        ds = ds.load()
+    first = tmp_path / "f1.nc"
+    second = tmp_path / "f2.nc"
+    ds.isel(ocean_time=slice(0, 2)).to_netcdf(first)
+    ds.isel(ocean_time=slice(2, 4)).to_netcdf(second)
+    joined = read_layer([first, second])
+    whole = read_layer(wcofs_path)
+    assert joined.n_records == 4
+    np.testing.assert_array_equal(joined.times, whole.times)
+    np.testing.assert_allclose(joined.u, whole.u, equal_nan=True)
+    from driftloc.build import build_model
+
+    model = build_model([first, second], out=tmp_path / "m", time_varying=True)
+    assert model.meta.source == "f1.nc,f2.nc" and len(model.meta.record_times) == 4
+    broken = tmp_path / "broken.nc"
+    broken.write_bytes(b"CDF\x01 truncated")
+    with pytest.raises(RomsError, match="broken.nc"):
+        read_layer([first, broken])
+
+
+def test_errors_survive_pickling_with_their_type():
+    import pickle
+
+    from driftloc.errors import ImpossibleLogError
+
+    err = pickle.loads(pickle.dumps(RomsError("a.nc", "no mask")))
+    assert isinstance(err, RomsError) and str(err) == "a.nc: no mask" and err.problem == "no mask"
+    imp = pickle.loads(pickle.dumps(ImpossibleLogError(3, "reading 3 impossible")))
+    assert isinstance(imp, ImpossibleLogError) and imp.step == 3
