@@ -157,7 +157,7 @@ def drifter_id() -> str:
     return f"d-{uuid.uuid4().hex[:10]}"
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def make_log(sample_model: Model) -> Callable[..., CompassLog]:
     """Simulated logs on the sample model: ``make_log(seed, steps=100, **overrides)``."""
 

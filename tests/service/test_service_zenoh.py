@@ -248,3 +248,15 @@ def test_send_log_command(drifter, drifter_id, endpoint, make_log, tmp_path: Pat
     assert json.loads(capsys.readouterr().out)["status"] == 422
     silent = f"tcp/127.0.0.1:{free_port()}"
     assert main(["send-log", "--zenoh", silent, "--drifter", drifter_id, "--wait", "0.3", str(path)]) == 2
+
+
+async def test_uploads_without_a_valid_key_get_401_or_403_replies(app, drifter, drifter_id, make_log, drifter_key):
+    payload = make_log(102, steps=4).model_dump_json().encode()
+    for api_key, status in ((None, 401), ("dlk_nope", 401), (drifter_key("another-drifter"), 403)):
+        with pytest.raises(UploadRefused) as refused:
+            drifter.send(drifter_id, payload, api_key=api_key, timeout_s=WAIT_S)
+        assert refused.value.problem["status"] == status, refused.value.problem
+    assert _stored(app, drifter_id) == 0  # nothing stored for a refused upload
+    envelope = {"api_key": drifter_key(drifter_id), "log": json.loads(payload)}
+    ok = drifter.send(drifter_id, json.dumps(envelope).encode(), timeout_s=WAIT_S)
+    assert ok.summary["status"] == "done" and _stored(app, drifter_id) == 1
