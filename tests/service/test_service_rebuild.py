@@ -10,7 +10,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -31,6 +31,7 @@ from service.rebuild import KIND, DaskBuilder, InlineBuilder, RebuildJob, queue
 from service.sample import ensure_sample_model
 from service.watch import Watcher
 from service.worker import Worker
+from tests.romsfactory import roms_dataset
 
 pytestmark = pytest.mark.anyio
 
@@ -132,21 +133,50 @@ async def test_new_forecast_in_a_watched_directory_is_built_activated_and_matche
     assert [j["id"] for j in jobs] == [first.id, second.id]
 
 
-async def test_a_failing_build_records_its_error_and_the_active_model_stays(
-    fresh_services, sample_record, http, inline_worker, make_log
-):
+def _truncated(out: Path) -> None:
     data = sample_path().read_bytes()
-    (fresh_services.settings.forecast_dir / "truncated.nc").write_bytes(data[: len(data) // 2])
-    r = await http.post("/models/rebuild", json={"roms": "truncated.nc", "depths": [0]})
+    out.write_bytes(data[: len(data) // 2])
+
+
+def _roms(change: Callable[[xr.Dataset], xr.Dataset]) -> Callable[[Path], None]:
+    """A small synthetic ROMS file, changed by ``change``."""
+    return lambda out: change(roms_dataset()).to_netcdf(out)
+
+
+#: broken forecasts: (writer, depth built, words of the job's error)
+BAD_FORECASTS = {
+    "truncated": (_truncated, 0, "not a readable NetCDF file"),
+    "missing-u": (_roms(lambda ds: ds.drop_vars("u")), 0, "no velocity variables found"),
+    "missing-v": (_roms(lambda ds: ds.drop_vars("v")), 0, "no velocity variables found"),
+    "missing-mask": (_roms(lambda ds: ds.drop_vars("mask_rho")), 0, "missing 'mask_rho'"),
+    "wrong-dims": (
+        _roms(lambda ds: ds.assign(u=(("ocean_time", "s_rho", "xi_u", "eta_u"), ds["u"].values.transpose(0, 1, 3, 2)))),
+        0,
+        "'u' has horizontal dims ('xi_u', 'eta_u')",
+    ),
+    "all-land": (_roms(lambda ds: ds.assign(mask_rho=ds["mask_rho"] * 0)), 0, "every cell as land"),
+    "land-at-depth": (_roms(lambda ds: ds.assign(h=ds["h"] * 0 + 5.0)), 50, "no water at depth 50.0 m"),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_FORECASTS))
+async def test_a_failing_build_records_its_error_and_the_active_model_stays(
+    fresh_services, sample_record, http, inline_worker, make_log, name
+):
+    write, depth, words = BAD_FORECASTS[name]
+    write(fresh_services.settings.forecast_dir / f"{name}.nc")
+    before = (await http.get("/models")).json()["items"]
+    r = await http.post("/models/rebuild", json={"roms": f"{name}.nc", "depths": [depth]})
     assert r.status_code == 202, r.text
     assert r.headers["Location"] == r.json()["url"] and r.json()["state"] == "queued"
     assert inline_worker.drain() == 1
 
     job = (await http.get(r.headers["Location"])).json()
     assert (job["state"], job["attempts"]) == ("failed", 1)  # bad input: not retried
-    assert "truncated.nc" in job["error"] and "not a readable NetCDF file" in job["error"]
+    assert f"{name}.nc" in job["error"] and words in job["error"], job["error"]
     assert job["result"]["built"] == [] and len(job["result"]["failed"]) == 1
-    assert not (fresh_services.registry.model_dir / "truncated-0m").exists()
+    assert not (fresh_services.registry.model_dir / f"{name}-{depth}m").exists()
+    assert (await http.get("/models")).json()["items"] == before  # nothing registered, nothing retired
 
     assert (await http.get(f"/models/{sample_record.id}")).json()["status"] == "active"
     log = make_log(111, steps=6)
