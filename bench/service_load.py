@@ -1,19 +1,29 @@
 """Benchmark: log uploads against the running fleet service, on SQLite and on PostgreSQL.
 
 Usage: ``python bench/service_load.py [--quick] [--uploads N] [--clients C] [--workers W]
-[--db sqlite,postgresql] [--pg-url URL]``
+[--db sqlite,postgresql] [--pg-url URL] [--soak [--duration S] [--sample-every S]]``
 
 For each database the script creates a fresh database (a temp SQLite file, or a uniquely named
 PostgreSQL database dropped afterwards), migrates it, registers the shipped sample's model (built
-once into a temp directory), starts ``driftloc-service serve`` as a uvicorn subprocess on
-127.0.0.1 at a free port and waits for ``/readyz``. C concurrent clients (one asyncio loop,
-httpx, keep-alive) then post N distinct simulated 100-step logs (``driftloc.simulate``: the
-sample model's own chain, start 2024-10-17T06:00Z) spread over 50 drifters; every answer other
-than 201 counts as an error. A time cap bounds each run. Prints one line per database, then as
-its LAST line one JSON object::
+once into a temp directory), creates one drifter API key per drifter, starts ``driftloc-service
+serve`` as a uvicorn subprocess on 127.0.0.1 (loopback only) at a free port and waits for
+``/readyz``. C concurrent clients (one asyncio loop, httpx, keep-alive) then post distinct
+simulated 100-step logs (``driftloc.simulate``: the sample model's own chain, start
+2024-10-17T06:00Z) spread over 50 drifters, each with its drifter's key; every answer other than
+201 counts as an error.
 
-    {"sqlite": {"uploads_per_s", "p50_ms", "p99_ms", "errors", "uploads", "clients",
-                "workers", "seconds", "server_cpu_ms_per_upload", "client_cpu_ms_per_upload"},
+* default: N logs, bounded by a time cap;
+* ``--soak``: uploads without pause for ``--duration`` seconds (default 300), the server's
+  resident memory (all its processes) sampled every ``--sample-every`` seconds: memory must stay
+  flat (``rss_growth_mb``: median of the last fifth of the samples minus that of the first fifth
+  after the warm-up; ``rss_slope_mb_per_min``: least-squares slope), the error rate 0.
+
+Prints one line per database, then as its LAST line one JSON object::
+
+    {"sqlite": {"uploads_per_s", "p50_ms", "p99_ms", "errors", "uploads", "clients", "workers",
+                "seconds", "server_cpu_ms_per_upload", "client_cpu_ms_per_upload"
+                [, soak: "soak_s", "error_rate", "rss_mb_start", "rss_mb_end", "rss_mb_max",
+                   "rss_growth_mb", "rss_slope_mb_per_min", "rss_samples"]},
      "postgresql": {...}}
 
 Latency is measured at the client, from sending the request to reading the whole response.
@@ -27,45 +37,61 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import json
 import os
 import tempfile
 import time
 import uuid
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
 
-from service.localserver import running_service, scratch_database
+from service.localserver import LocalService, running_service, scratch_database
 
 START = datetime(2024, 10, 17, 6, 0, tzinfo=UTC)
 DRIFTERS = 50
 STEPS = 100
+Upload = tuple[str, bytes]  # (drifter id, JSON body)
 
 
-def make_bodies(model_dir: Path, n: int, seed: int = 0) -> list[tuple[str, bytes]]:
-    """N distinct simulated logs as (drifter id, JSON body)."""
+def drifter_of(i: int) -> str:
+    return f"drifter-{i % DRIFTERS}"
+
+
+def simulate(model_dir: Path, n: int, seed: int = 0) -> list[dict[str, Any]]:
+    """N simulated logs (JSON documents) on the model in ``model_dir``."""
     from driftloc.model import load_model
     from driftloc.simulate import simulate_chain
 
     model = load_model(model_dir)
     rng = np.random.default_rng(seed)
+    return [
+        simulate_chain(model.chain, int(rng.integers(model.chain.n)), STEPS, rng, start_time=START)
+        .to_log(f"sim-{i}")
+        .model_dump(mode="json")
+        for i in range(n)
+    ]
+
+
+def uploads(docs: list[dict[str, Any]], *, cycle: bool = False) -> Iterator[Upload]:
+    """Distinct uploads from ``docs`` (a new log id each time; with ``cycle``, without end)."""
     run = uuid.uuid4().hex[:6]
-    out = []
-    for i in range(n):
-        sim = simulate_chain(model.chain, int(rng.integers(model.chain.n)), STEPS, rng,
-                             start_time=START)
-        log = sim.to_log(f"bench-{run}-{i}")
-        out.append((f"drifter-{i % DRIFTERS}", log.model_dump_json().encode()))
-    return out
+    source = itertools.cycle(docs) if cycle else iter(docs)
+    for i, doc in enumerate(source):
+        yield drifter_of(i), json.dumps({**doc, "log_id": f"bench-{run}-{i}"}).encode()
 
 
-def prepare(url: str, model_dir: Path) -> None:
-    """Migrate the database and register the model (what ``driftloc-service migrate`` and
-    ``driftloc-service register`` do)."""
+def prepare(url: str, model_dir: Path) -> dict[str, str]:
+    """Migrate the database, register the model (what ``driftloc-service migrate`` and
+    ``register`` do) and create a drifter key per drifter (``keys create``); the keys."""
     from service.db import make_engine, make_sessionmaker
+    from service.keys import create_key
     from service.migrate import upgrade
     from service.registry import ModelCache, ModelRegistry
 
@@ -74,32 +100,31 @@ def prepare(url: str, model_dir: Path) -> None:
         upgrade(engine)
         with make_sessionmaker(engine)() as session:
             ModelRegistry(model_dir.parent, ModelCache(1)).register(session, str(model_dir))
+            return {
+                drifter_of(i): create_key(session, "drifter", drifter_id=drifter_of(i), name="bench").key
+                for i in range(DRIFTERS)
+            }
     finally:
         engine.dispose()
 
 
-async def load(base: str, bodies: list[tuple[str, bytes]], clients: int,
-               cap_s: float) -> dict[str, float]:
-    queue: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
-    for item in bodies:
-        queue.put_nowait(item)
+async def load(base: str, work: Iterator[Upload], keys: dict[str, str], clients: int, seconds: float) -> dict[str, Any]:
+    """Post the uploads of ``work`` from ``clients`` concurrent clients until it runs out or
+    ``seconds`` pass."""
     latencies: list[float] = []
     errors = 0
-    deadline = time.perf_counter() + cap_s
-    headers = {"Content-Type": "application/json"}
+    deadline = time.perf_counter() + seconds
     limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
 
     async def client(http: httpx.AsyncClient) -> None:
         nonlocal errors
-        while time.perf_counter() < deadline:
-            try:
-                drifter, payload = queue.get_nowait()
-            except asyncio.QueueEmpty:
+        for drifter, payload in work:  # one event loop: the clients share the iterator safely
+            if time.perf_counter() >= deadline:
                 return
+            headers = {"Content-Type": "application/json", "Authorization": f"Bearer {keys[drifter]}"}
             t0 = time.perf_counter()
             try:
-                r = await http.post(f"/drifters/{drifter}/logs", content=payload,
-                                    headers=headers)
+                r = await http.post(f"/drifters/{drifter}/logs", content=payload, headers=headers)
                 ok = r.status_code == 201
             except httpx.HTTPError:
                 ok = False
@@ -122,25 +147,94 @@ async def load(base: str, bodies: list[tuple[str, bytes]], clients: int,
     }
 
 
-def run_one(kind: str, args: argparse.Namespace, model_dir: Path,
-            warm: list[tuple[str, bytes]], timed: list[tuple[str, bytes]]) -> dict[str, float]:
+async def sample_rss(service: LocalService, every_s: float, stop: asyncio.Event) -> list[tuple[float, int]]:
+    """(seconds since start, resident bytes of the server's processes) every ``every_s``."""
+    t0 = time.perf_counter()
+    samples = []
+    while True:
+        samples.append((time.perf_counter() - t0, service.rss_bytes()))
+        try:
+            await asyncio.wait_for(stop.wait(), every_s)
+            return samples
+        except TimeoutError:
+            pass
+
+
+def memory_report(samples: list[tuple[float, int]]) -> dict[str, Any]:
+    t = np.array([s[0] for s in samples])
+    mb = np.array([s[1] for s in samples]) / 2**20
+    fifth = max(len(mb) // 5, 1)
+    slope = float(np.polyfit(t / 60.0, mb, 1)[0]) if len(mb) >= 3 else 0.0
+    return {
+        "rss_mb_start": round(float(mb[0]), 1),
+        "rss_mb_end": round(float(mb[-1]), 1),
+        "rss_mb_max": round(float(mb.max()), 1),
+        "rss_growth_mb": round(float(np.median(mb[-fifth:]) - np.median(mb[:fifth])), 1),
+        "rss_slope_mb_per_min": round(slope, 2),
+        "rss_samples": len(mb),
+    }
+
+
+async def soak(
+    service: LocalService, docs: list[dict[str, Any]], keys: dict[str, str], args: argparse.Namespace
+) -> dict[str, Any]:
+    stop = asyncio.Event()
+    sampler = asyncio.create_task(sample_rss(service, args.sample_every, stop))
+    result = await load(service.base_url, uploads(docs, cycle=True), keys, args.clients, args.duration)
+    stop.set()
+    result.update(memory_report(await sampler))
+    result.update(soak_s=result["seconds"], error_rate=round(result["errors"] / max(result["uploads"], 1), 6))
+    return result
+
+
+def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dict[str, Any]]) -> dict[str, Any]:
     server_url = args.pg_url if kind == "postgresql" else None
-    with tempfile.TemporaryDirectory(prefix=f"driftloc-bench-{kind}-") as tmp, \
-            scratch_database(server_url, Path(tmp)) as url:
-        prepare(url, model_dir)
-        env = {**os.environ, "DRIFTLOC_DATABASE_URL": url,
-               "DRIFTLOC_MODEL_DIR": str(model_dir.parent), "DRIFTLOC_BOOTSTRAP_SAMPLE": "false"}
+    with (
+        tempfile.TemporaryDirectory(prefix=f"driftloc-bench-{kind}-") as tmp,
+        scratch_database(server_url, Path(tmp)) as url,
+    ):
+        keys = prepare(url, model_dir)
+        env = {
+            **os.environ,
+            "DRIFTLOC_DATABASE_URL": url,
+            "DRIFTLOC_MODEL_DIR": str(model_dir.parent),
+            "DRIFTLOC_BOOTSTRAP_SAMPLE": "false",
+            "DRIFTLOC_BOOTSTRAP_ADMIN_KEY": "false",
+        }
         with running_service(env, workers=args.workers) as service:
+            assert urlsplit(service.base_url).hostname == "127.0.0.1"  # loopback only
             # not counted: connection set-up and each worker's first requests
-            asyncio.run(load(service.base_url, warm, args.clients, 30.0))
+            asyncio.run(load(service.base_url, uploads(docs[: args.clients]), keys, args.clients, 30.0))
             server0, client0 = service.cpu_seconds(), time.process_time()
-            result = asyncio.run(load(service.base_url, timed, args.clients, args.cap))
+            if args.soak:
+                result = asyncio.run(soak(service, docs, keys, args))
+            else:
+                timed = uploads(docs[args.clients :])
+                result = asyncio.run(load(service.base_url, timed, keys, args.clients, args.cap))
             server_cpu, client_cpu = service.cpu_seconds() - server0, time.process_time() - client0
     done = max(result["uploads"], 1)
-    result.update(server_cpu_ms_per_upload=round(1000 * server_cpu / done, 1),
-                  client_cpu_ms_per_upload=round(1000 * client_cpu / done, 1))
+    result.update(
+        server_cpu_ms_per_upload=round(1000 * server_cpu / done, 1),
+        client_cpu_ms_per_upload=round(1000 * client_cpu / done, 1),
+    )
     result.update(clients=args.clients, workers=args.workers)
     return result
+
+
+def describe(kind: str, r: dict[str, Any], args: argparse.Namespace) -> str:
+    line = (
+        f"{kind:>10}: {r['uploads']} uploads in {r['seconds']} s, {r['uploads_per_s']} uploads/s, "
+        f"p50 {r['p50_ms']} ms, p99 {r['p99_ms']} ms, {r['errors']} errors ({args.clients} clients, "
+        f"{args.workers} workers); CPU per upload: server {r['server_cpu_ms_per_upload']} ms, "
+        f"client {r['client_cpu_ms_per_upload']} ms"
+    )
+    if args.soak:
+        line += (
+            f"; server RSS {r['rss_mb_start']} -> {r['rss_mb_end']} MB (max {r['rss_mb_max']}, "
+            f"growth {r['rss_growth_mb']} MB, slope {r['rss_slope_mb_per_min']} MB/min, "
+            f"{r['rss_samples']} samples)"
+        )
+    return line
 
 
 def main() -> None:
@@ -148,31 +242,31 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="small run, < 60 s in all")
     p.add_argument("--uploads", type=int, help="logs per database (default 2000, quick 300)")
     p.add_argument("--clients", type=int, default=16, help="concurrent clients")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="uvicorn worker processes (default: one per CPU)")
+    p.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="uvicorn worker processes (default: one per CPU)"
+    )
     p.add_argument("--db", default="sqlite,postgresql", help="databases to run, comma separated")
-    p.add_argument("--pg-url", default=os.environ.get(
-        "DRIFTLOC_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"))
+    p.add_argument(
+        "--pg-url",
+        default=os.environ.get("DRIFTLOC_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"),
+    )
     p.add_argument("--cap", type=float, help="seconds per database at most (default 60, quick 10)")
+    p.add_argument("--soak", action="store_true", help="upload without pause for --duration s, sampling memory")
+    p.add_argument("--duration", type=float, default=300.0, help="soak seconds per database (300)")
+    p.add_argument("--sample-every", type=float, default=5.0, help="seconds between memory samples (5)")
     args = p.parse_args()
     n = args.uploads or (300 if args.quick else 2000)
     args.cap = args.cap or (10.0 if args.quick else 60.0)
 
     from service.sample import ensure_sample_model
 
-    results: dict[str, dict[str, float]] = {}
+    results: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory(prefix="driftloc-bench-models-") as models:
         model_dir = ensure_sample_model(Path(models))
+        docs = simulate(model_dir, 500 if args.soak else n + args.clients)  # a soak cycles through them
         for kind in [k.strip() for k in args.db.split(",") if k.strip()]:
-            bodies = make_bodies(model_dir, n + args.clients)  # new log ids for each database
-            warm, timed = bodies[: args.clients], bodies[args.clients :]
-            results[kind] = run_one(kind, args, model_dir, warm, timed)
-            r = results[kind]
-            print(f"{kind:>10}: {r['uploads']} uploads in {r['seconds']} s, "
-                  f"{r['uploads_per_s']} uploads/s, p50 {r['p50_ms']} ms, p99 {r['p99_ms']} ms, "
-                  f"{r['errors']} errors ({args.clients} clients, {args.workers} workers); "
-                  f"CPU per upload: server {r['server_cpu_ms_per_upload']} ms, "
-                  f"client {r['client_cpu_ms_per_upload']} ms", flush=True)
+            results[kind] = run_one(kind, args, model_dir, docs)
+            print(describe(kind, results[kind], args), flush=True)
     print(json.dumps(results))
 
 

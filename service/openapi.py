@@ -26,9 +26,7 @@ SPEC_PATH = Path(__file__).resolve().parent.parent / "openapi" / "openapi.json"
 def build_openapi(app: FastAPI) -> dict[str, Any]:
     """FastAPI's document plus the schemas referenced by hand: the problem details every
     error response uses and the compass log body read by the upload endpoint."""
-    spec = get_openapi(
-        title=app.title, version=app.version, description=app.description, routes=app.routes
-    )
+    spec = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
     _, extra = models_json_schema(
         [(Problem, "serialization"), (CompassLog, "validation")],
         ref_template="#/components/schemas/{model}",
@@ -72,11 +70,11 @@ def compass_schema() -> dict[str, Any]:
     symbol = "(?:" + "|".join(_any_case(s) for s in sorted(SYMBOLS, key=len, reverse=True)) + ")"
     return {
         "description": "direction of the move during each interval, one of "
-        + ", ".join(SYMBOLS) + " (any case): a list, or one whitespace-separated string",
+        + ", ".join(SYMBOLS)
+        + " (any case): a list, or one whitespace-separated string",
         "title": "Compass",
         "anyOf": [
-            {"type": "array", "minItems": 1,
-             "items": {"type": "string", "pattern": rf"^\s*{symbol}\s*$"}},
+            {"type": "array", "minItems": 1, "items": {"type": "string", "pattern": rf"^\s*{symbol}\s*$"}},
             {"type": "string", "pattern": rf"^\s*{symbol}(?:\s+{symbol})*\s*$"},
         ],
     }
