@@ -190,6 +190,7 @@ async def test_rebuild_requests_outside_the_forecast_directory_are_refused(http,
         ("../", "not inside"),
         ("missing.nc", "no such file"),
         (".", "no forecast files"),
+        ("~no-such-user-here/f.nc", "cannot expand"),
     ):
         r = await http.post("/models/rebuild", json={"roms": roms})
         assert r.status_code == 422 and words in r.json()["detail"], (roms, r.text)
