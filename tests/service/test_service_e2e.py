@@ -21,9 +21,11 @@ def iso(t: np.datetime64) -> str:
 
 
 async def test_posted_log_gives_the_track_localize_gives(client, drifter_id, make_log,
-                                                         sample_model):
+                                                         sample_model, auth):
+    """The drifter posts with its own key, an operator reads with hers."""
     log = make_log(1)
-    r = await client.post(f"/drifters/{drifter_id}/logs", json=log.model_dump(mode="json"))
+    r = await client.post(f"/drifters/{drifter_id}/logs", json=log.model_dump(mode="json"),
+                          headers=auth("drifter", drifter_id))
     assert r.status_code == 201, r.text
     summary = r.json()
     assert r.headers["location"] == summary["url"] == f"/drifters/{drifter_id}/logs/{log.log_id}"
@@ -40,7 +42,8 @@ async def test_posted_log_gives_the_track_localize_gives(client, drifter_id, mak
     assert summary["last"]["cell"] == int(expected.cells[-1])
     assert summary["last"]["time"] == iso(expected.times[-1])
 
-    r = await client.get(summary["track_url"])
+    operator = auth("operator")
+    r = await client.get(summary["track_url"], headers=operator)
     assert r.status_code == 200
     assert r.headers["content-type"].startswith("application/geo+json")
     feature = r.json()
@@ -54,10 +57,10 @@ async def test_posted_log_gives_the_track_localize_gives(client, drifter_id, mak
     assert props["credible_area_km2"] == pytest.approx(expected.credible_area_km2.tolist())
 
     # with one log, the drifter's stitched track is that log's track
-    r = await client.get(f"/drifters/{drifter_id}/track")
+    r = await client.get(f"/drifters/{drifter_id}/track", headers=operator)
     assert r.json() == feature
 
-    r = await client.get(f"/drifters/{drifter_id}")
+    r = await client.get(f"/drifters/{drifter_id}", headers=operator)
     assert r.status_code == 200
     d = r.json()
     assert d["last_time"] == iso(expected.times[-1])
