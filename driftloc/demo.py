@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from datetime import UTC
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +49,10 @@ def pick_start(model: Model, rng: np.random.Generator) -> int:
 def _line(lon: np.ndarray, lat: np.ndarray, name: str) -> dict[str, Any]:
     return {
         "type": "Feature",
-        "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]},
+        "geometry": {
+            "type": "LineString",
+            "coordinates": [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)],
+        },
         "properties": {"name": name},
     }
 
@@ -64,20 +68,38 @@ def run_demo(
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     _say(f"1/4 building the model of {sample_path().name} (surface, dt {SAMPLE_DT_S / 3600:g} h)")
-    model = build_model(sample_path(), out=out / "model", depth=SAMPLE_DEPTH_M, dt=SAMPLE_DT_S, log=lambda m: _say("    " + m))
+    model = build_model(
+        sample_path(), out=out / "model", depth=SAMPLE_DEPTH_M, dt=SAMPLE_DT_S, log=lambda m: _say("    " + m)
+    )
     summary = model.groups.summary()
-    regions_png = plot_regions(model.chain.grid, model.groups, out / "regions.png", title="WCOFS surface: flow regions (dt 12 h)")
+    regions_png = plot_regions(
+        model.chain.grid, model.groups, out / "regions.png", title="WCOFS surface: flow regions (dt 12 h)"
+    )
     _say(
         f"    {len(summary['attractors'])} attractors "
         f"({', '.join(str(a['cells']) for a in summary['attractors'])} cells), "
         f"transient groups {', '.join(t['label'] + '=' + str(t['cells']) for t in summary['transient_groups'])}"
     )
 
-    _say(f"2/4 simulating a {steps}-step drifter (RK4, 10 m2/s diffusion) in the forecast field + {perturbation:g} m/s error")
+    _say(
+        f"2/4 simulating a {steps}-step drifter (RK4, 10 m2/s diffusion) in the forecast field + {perturbation:g} m/s error"
+    )
     model_field = GridField.from_chain(model.chain)
     truth_field = model_field.perturbed(perturbation, 20_000.0, rng)
     start = pick_start(model, rng)
-    drifter = simulate_rk4(truth_field, start, steps, model.chain.dt, rng, diffusivity=10.0, jitter=True, depth_m=model.meta.depth)
+    # the drift starts at the model's record time, so the log also matches the model in the service
+    t0 = model.chain.times[0].astype("datetime64[s]").item().replace(tzinfo=UTC)
+    drifter = simulate_rk4(
+        truth_field,
+        start,
+        steps,
+        model.chain.dt,
+        rng,
+        diffusivity=10.0,
+        jitter=True,
+        depth_m=model.meta.depth,
+        start_time=t0,
+    )
     log = drifter.to_log("demo-0001", end=True)
     (out / "log.json").write_text(log.model_dump_json(indent=2))
     log_no_end = log.model_copy(update={"end": None})
@@ -106,17 +128,32 @@ def run_demo(
     results = {}
     for name, est in (("hmm", track), ("hmm_end_fix", track_end), ("dead_reckoning", dr)):
         e = track_errors(drifter.lon, drifter.lat, est.lon, est.lat)
-        results[name] = {"final_km": round(e.final_km, 2), "summed_km": round(e.summed_km, 1), "mean_km": round(e.mean_km, 2)}
+        results[name] = {
+            "final_km": round(e.final_km, 2),
+            "summed_km": round(e.summed_km, 1),
+            "mean_km": round(e.mean_km, 2),
+        }
     result = {
         "model": str(model.path),
         "attractors": [a["cells"] for a in summary["attractors"]],
         "transient_groups": [t["label"] for t in summary["transient_groups"]],
         "steps": steps,
         "final_region": track.final_region,
-        "absorption": dict(zip(track.attractor_labels or (), [round(float(p), 3) for p in (track.absorption if track.absorption is not None else [])], strict=True)),
+        "absorption": dict(
+            zip(
+                track.attractor_labels or (),
+                [round(float(p), 3) for p in (track.absorption if track.absorption is not None else [])],
+                strict=True,
+            )
+        ),
         "credible_area_km2_last": round(float(track.credible_area_km2[-1]), 1),
         "errors_km": results,
-        "files": {"regions": str(regions_png), "track_map": str(track_png), "track": str(out / "track.geojson"), "log": str(out / "log.json")},
+        "files": {
+            "regions": str(regions_png),
+            "track_map": str(track_png),
+            "track": str(out / "track.geojson"),
+            "log": str(out / "log.json"),
+        },
     }
     return result
 
@@ -124,7 +161,9 @@ def run_demo(
 def cmd_demo(args: argparse.Namespace) -> int:
     res = run_demo(args.out, steps=args.steps, seed=args.seed, perturbation=args.perturbation)
     print(f"model: {res['model']}  attractors {res['attractors']}  groups {res['transient_groups']}")
-    print(f"drifter: {res['steps']} readings, ends in region {res['final_region']}, absorption {res['absorption']}, 90% region {res['credible_area_km2_last']} km2")
+    print(
+        f"drifter: {res['steps']} readings, ends in region {res['final_region']}, absorption {res['absorption']}, 90% region {res['credible_area_km2_last']} km2"
+    )
     print(f"{'method':<22}{'final km':>10}{'summed km':>12}{'mean km':>10}")
     for name, e in res["errors_km"].items():
         print(f"{name:<22}{e['final_km']:>10.2f}{e['summed_km']:>12.1f}{e['mean_km']:>10.2f}")
@@ -134,9 +173,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def add_cli(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Register ``driftloc demo``."""
-    p = sub.add_parser("demo", help="build the shipped sample's model, simulate and localize a drifter, print errors, write plots")
+    p = sub.add_parser(
+        "demo", help="build the shipped sample's model, simulate and localize a drifter, print errors, write plots"
+    )
     p.add_argument("--out", default="demo-output", help="output directory (default demo-output)")
     p.add_argument("--steps", type=int, default=40, help="compass readings in the simulated log (default 40 = 20 days)")
     p.add_argument("--seed", type=int, default=7, help="random seed (default 7)")
-    p.add_argument("--perturbation", type=float, default=0.05, help="forecast error of the simulated ocean, m/s rms (default 0.05)")
+    p.add_argument(
+        "--perturbation", type=float, default=0.05, help="forecast error of the simulated ocean, m/s rms (default 0.05)"
+    )
     p.set_defaults(func=cmd_demo)

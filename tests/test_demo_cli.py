@@ -13,6 +13,8 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     assert "dead_reckoning" in out and "hmm" in out
     for name in ("regions.png", "track.png", "track.geojson", "truth.geojson", "log.json", "model/model.json"):
         assert (tmp_path / name).is_file(), name
+    log = json.loads((tmp_path / "log.json").read_text())
+    assert log["start_time"].startswith("2024-10-17T01:00")  # inside the sample model's valid window
     feature = json.loads((tmp_path / "track.geojson").read_text())
     assert feature["geometry"]["type"] == "LineString"
     assert len(feature["geometry"]["coordinates"]) == 13 == len(feature["properties"]["datetimes"])
