@@ -15,15 +15,16 @@ simulated 100-step logs (``driftloc.simulate``: the sample model's own chain, st
 * default: N logs, bounded by a time cap;
 * ``--soak``: uploads without pause for ``--duration`` seconds (default 300), the server's
   resident memory (all its processes) sampled every ``--sample-every`` seconds: memory must stay
-  flat (``rss_growth_mb``: median of the last fifth of the samples minus that of the first fifth
-  after the warm-up; ``rss_slope_mb_per_min``: least-squares slope), the error rate 0.
+  flat once warm (after ``--warmup`` seconds, 60: each worker loads the model at its first
+  upload): ``rss_growth_mb``, the median of the last fifth of the warm samples minus that of the
+  first fifth, and ``rss_slope_mb_per_min``, their least-squares slope; the error rate 0.
 
 Prints one line per database, then as its LAST line one JSON object::
 
     {"sqlite": {"uploads_per_s", "p50_ms", "p99_ms", "errors", "uploads", "clients", "workers",
                 "seconds", "server_cpu_ms_per_upload", "client_cpu_ms_per_upload"
-                [, soak: "soak_s", "error_rate", "rss_mb_start", "rss_mb_end", "rss_mb_max",
-                   "rss_growth_mb", "rss_slope_mb_per_min", "rss_samples"]},
+                [, soak: "soak_s", "error_rate", "rss_mb_start", "rss_mb_warm", "rss_mb_end",
+                   "rss_mb_max", "rss_growth_mb", "rss_slope_mb_per_min", "rss_samples"]},
      "postgresql": {...}}
 
 Latency is measured at the client, from sending the request to reading the whole response.
@@ -160,16 +161,22 @@ async def sample_rss(service: LocalService, every_s: float, stop: asyncio.Event)
             pass
 
 
-def memory_report(samples: list[tuple[float, int]]) -> dict[str, Any]:
+def memory_report(samples: list[tuple[float, int]], warmup_s: float) -> dict[str, Any]:
+    """Memory figures of a soak: where it starts and ends, and whether it grows once warm (each
+    worker process loads the model on its own first upload, so the first ``warmup_s`` seconds
+    are left out of the growth and the slope)."""
     t = np.array([s[0] for s in samples])
     mb = np.array([s[1] for s in samples]) / 2**20
-    fifth = max(len(mb) // 5, 1)
-    slope = float(np.polyfit(t / 60.0, mb, 1)[0]) if len(mb) >= 3 else 0.0
+    warm = t >= min(warmup_s, t[-1] / 2)
+    tw, mw = t[warm], mb[warm]
+    fifth = max(len(mw) // 5, 1)
+    slope = float(np.polyfit(tw / 60.0, mw, 1)[0]) if len(mw) >= 3 else 0.0
     return {
         "rss_mb_start": round(float(mb[0]), 1),
+        "rss_mb_warm": round(float(mw[0]), 1),
         "rss_mb_end": round(float(mb[-1]), 1),
         "rss_mb_max": round(float(mb.max()), 1),
-        "rss_growth_mb": round(float(np.median(mb[-fifth:]) - np.median(mb[:fifth])), 1),
+        "rss_growth_mb": round(float(np.median(mw[-fifth:]) - np.median(mw[:fifth])), 1),
         "rss_slope_mb_per_min": round(slope, 2),
         "rss_samples": len(mb),
     }
@@ -182,7 +189,7 @@ async def soak(
     sampler = asyncio.create_task(sample_rss(service, args.sample_every, stop))
     result = await load(service.base_url, uploads(docs, cycle=True), keys, args.clients, args.duration)
     stop.set()
-    result.update(memory_report(await sampler))
+    result.update(memory_report(await sampler, args.warmup))
     result.update(soak_s=result["seconds"], error_rate=round(result["errors"] / max(result["uploads"], 1), 6))
     return result
 
@@ -230,7 +237,7 @@ def describe(kind: str, r: dict[str, Any], args: argparse.Namespace) -> str:
     )
     if args.soak:
         line += (
-            f"; server RSS {r['rss_mb_start']} -> {r['rss_mb_end']} MB (max {r['rss_mb_max']}, "
+            f"; server RSS {r['rss_mb_start']} MB, warm {r['rss_mb_warm']} -> {r['rss_mb_end']} MB (max {r['rss_mb_max']}, "
             f"growth {r['rss_growth_mb']} MB, slope {r['rss_slope_mb_per_min']} MB/min, "
             f"{r['rss_samples']} samples)"
         )
@@ -254,6 +261,7 @@ def main() -> None:
     p.add_argument("--soak", action="store_true", help="upload without pause for --duration s, sampling memory")
     p.add_argument("--duration", type=float, default=300.0, help="soak seconds per database (300)")
     p.add_argument("--sample-every", type=float, default=5.0, help="seconds between memory samples (5)")
+    p.add_argument("--warmup", type=float, default=60.0, help="soak seconds left out of the memory growth (60)")
     args = p.parse_args()
     n = args.uploads or (300 if args.quick else 2000)
     args.cap = args.cap or (10.0 if args.quick else 60.0)
