@@ -104,9 +104,13 @@ def authorize(principal: Principal, roles: Collection[KeyRole], *, drifter_id: s
     is its own; :class:`Forbidden` otherwise."""
     if principal.role not in roles:
         allowed = " or ".join(f"{_a(r)} key" for r in roles)
-        raise Forbidden(f"{_a(principal.role)} key may not do this: it needs {allowed}")
-    if principal.role == KeyRole.drifter and drifter_id != principal.drifter_id:
-        raise Forbidden(f"this drifter key belongs to drifter {principal.drifter_id!r}, not {drifter_id!r}")
+        refused = Forbidden(f"{_a(principal.role)} key may not do this: it needs {allowed}")
+    elif principal.role == KeyRole.drifter and drifter_id != principal.drifter_id:
+        refused = Forbidden(f"this drifter key belongs to drifter {principal.drifter_id!r}, not {drifter_id!r}")
+    else:
+        return
+    log.info("key %s (%s) refused: %s", principal.key_id, principal.role.value, refused.detail)
+    raise refused
 
 
 def _a(role: KeyRole) -> str:
