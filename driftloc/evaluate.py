@@ -780,6 +780,7 @@ def run_evaluation(
         "dt_s": chain.dt,
         "r": chain.r,
         "rule": chain.rule,
+        "integrator": chain.integrator,
         "boundary": chain.boundary,
         "time_varying": chain.time_varying,
         "cell_km": _cell_km(chain),
@@ -999,7 +1000,8 @@ def _markdown(rep: EvaluationReport, image_dir: str | None) -> str:
     out += [
         f"Model `{info['name']}`: {info['n_cells']} water cells of ~{info['cell_km']:.1f} km "
         f"(grid {info['grid_shape'][0]} x {info['grid_shape'][1]}), dt = {info['dt_s']:g} s, "
-        f"r = {info['r']:g}, rule `{info['rule']}`, median current {info['median_speed_ms']:.2f} m/s "
+        f"r = {info['r']:g}, rule `{info['rule']}`, integrator `{info.get('integrator', 'euler')}`, "
+        f"median current {info['median_speed_ms']:.2f} m/s "
         f"(~{step_km:.1f} km per step). Attractors (cells): {att}. Transient groups: {tgs}.",
         "",
         f"Seed {cfg.seed}; HMM compass accuracy q = {cfg.q:g}, simulated compass q = {cfg.compass_q:g}; "
