@@ -73,6 +73,7 @@ name ends in ``_km``; areas in ``_km2`` are km^2.
 from __future__ import annotations
 
 import math
+import threading
 import types
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -95,6 +96,7 @@ from driftloc.log import CompassLog
 EmissionKind = Literal["move", "flow"]
 StartMode = Literal["deterministic", "neighbourhood", "neighborhood", "uniform"]
 EndMode = Literal["soft", "hard", "ignore"]
+Method = Literal["auto", "fused", "checkpointed"]
 
 #: a fix farther than this many cell sizes from the nearest water cell is rejected
 MAX_OFFSET_CELLS = 3.0
@@ -170,9 +172,7 @@ class Emission:
         """``(N,)`` int8 flow symbol of every cell for ``record`` (used by ``kind="flow"``)."""
         g = chain.grid
         size = np.sqrt(g.dx * g.dy)
-        return direction_symbol(
-            chain.u[record] * chain.dt, chain.v[record] * chain.dt, self.idle_fraction * size
-        )
+        return direction_symbol(chain.u[record] * chain.dt, chain.v[record] * chain.dt, self.idle_fraction * size)
 
     def edge_symbols(
         self, chain: Chain, record: int, src: NDArray[np.integer], dst: NDArray[np.integer]
@@ -196,9 +196,7 @@ MAX_CELLS = 1 << SYM_SHIFT
 
 def pack(cells: NDArray[np.integer], symbols: NDArray[np.integer]) -> NDArray[np.uint32]:
     """Pack cell ids (< 2**28) and symbols 0..8 into uint32 entry codes."""
-    return np.asarray(cells, dtype=np.uint32) | (
-        np.asarray(symbols, dtype=np.uint32) << np.uint32(SYM_SHIFT)
-    )
+    return np.asarray(cells, dtype=np.uint32) | (np.asarray(symbols, dtype=np.uint32) << np.uint32(SYM_SHIFT))
 
 
 @dataclass(frozen=True, eq=False)
@@ -256,8 +254,9 @@ class Links:
     halo: int = 0
 
 
-def _compressed(chain: Chain, record: int, emission: Emission, by: Literal["dst", "src"]
-                ) -> tuple[NDArray[np.int64], NDArray[np.uint32], NDArray[np.float64]]:
+def _compressed(
+    chain: Chain, record: int, emission: Emission, by: Literal["dst", "src"]
+) -> tuple[NDArray[np.int64], NDArray[np.uint32], NDArray[np.float64]]:
     """``(ptr, code, p)`` of ``chain.P[record]`` stored by destination (CSC) or source (CSR)."""
     P = chain.P[record]
     fmt = sp.csc_matrix if by == "dst" else sp.csr_matrix
@@ -275,14 +274,35 @@ def _compressed(chain: Chain, record: int, emission: Emission, by: Literal["dst"
 def build_predecessors(chain: Chain, record: int, emission: Emission) -> Predecessors:
     """The :class:`Predecessors` of ``chain.P[record]`` under ``emission`` (vectorised)."""
     ptr, code, p = _compressed(chain, record, emission, "dst")
-    return Predecessors(ptr=ptr, code=code, logp=np.log(p).astype(np.float32),
-                        halo=_halo(ptr, code))
+    return Predecessors(ptr=ptr, code=code, logp=np.log(p).astype(np.float32), halo=_halo(ptr, code))
 
 
 def build_links(chain: Chain, record: int, emission: Emission, by: Literal["dst", "src"]) -> Links:
     """The :class:`Links` of ``chain.P[record]``: by destination (forward) or source (backward)."""
     ptr, code, p = _compressed(chain, record, emission, by)
     return Links(ptr=ptr, code=code, p=p, halo=_halo(ptr, code))
+
+
+@dataclass(frozen=True, eq=False)
+class Successors:
+    """One transition matrix stored by source (CSR) for the fused single-thread passes of
+    :func:`localize`: the backward :class:`Links` (``ptr``, ``code`` = ``dst | sym << 28``,
+    ``p``) plus ``logp`` ``(E,)`` float32 ``log P`` (the same float32 values as
+    :class:`Predecessors`, so scores equal the blocked Viterbi's bit for bit)."""
+
+    ptr: NDArray[np.int64]
+    code: NDArray[np.uint32]
+    p: NDArray[np.float64]
+    logp: NDArray[np.float32]
+    logp_error: float = 0.0  #: ``max |logp - log P|`` (the float32 rounding)
+    #: ``(9, E)`` float64 ``w[o, e] = p[e] * Q[sym_e, o]``, the factor of entry e for reading o
+    #: (the products the kernels would form, precomputed); ``(9, 0)`` above
+    #: :data:`WEIGHT_TABLE_MAX_BYTES`
+    w: NDArray[np.float64] = field(default_factory=lambda: np.empty((N_SYMBOLS, 0)))
+
+
+#: largest ``(9, E)`` weight table kept per record (:class:`Successors`)
+WEIGHT_TABLE_MAX_BYTES = 32 * 2**20
 
 
 def _halo(ptr: NDArray[np.int64], code: NDArray[np.uint32]) -> int:
@@ -307,8 +327,11 @@ class CompassHMM:
         self.Q = self.emission.matrix()
         with np.errstate(divide="ignore"):
             self.logQ = np.log(self.Q)
+        self.Qt = np.ascontiguousarray(self.Q.T)  #: ``Qt[reading, true_symbol]`` for the kernels
+        self.logQt = np.ascontiguousarray(self.logQ.T)
         self._pred: dict[int, Predecessors] = {}
         self._links: dict[tuple[int, str], Links] = {}
+        self._succ: dict[int, Successors] = {}
 
     @property
     def n(self) -> int:
@@ -326,6 +349,21 @@ class CompassHMM:
         if key not in self._links:
             self._links[key] = build_links(self.chain, record, self.emission, by)
         return self._links[key]
+
+    def successors(self, record: int) -> Successors:
+        """Structure of the fused passes (by source, with ``log P``), cached."""
+        if record not in self._succ:
+            lk = self.links(record, "src")
+            exact = np.log(lk.p)
+            logp = exact.astype(np.float32)
+            err = float(np.abs(logp - exact).max(initial=0.0))
+            if N_SYMBOLS * 8 * lk.p.size <= WEIGHT_TABLE_MAX_BYTES:
+                sym = (lk.code >> np.uint32(SYM_SHIFT)).astype(np.intp)
+                w = np.ascontiguousarray(lk.p[None, :] * self.Qt[:, sym])
+            else:
+                w = np.empty((N_SYMBOLS, 0), dtype=np.float64)
+            self._succ[record] = Successors(ptr=lk.ptr, code=lk.code, p=lk.p, logp=logp, logp_error=err, w=w)
+        return self._succ[record]
 
     def step_records(self, n_steps: int, start_record: int = 0) -> NDArray[np.int64]:
         """``(n_steps,)`` record index of the matrix used for each interval (as
@@ -366,8 +404,9 @@ def _stack(parts: Sequence[Any], names: Sequence[str]) -> tuple[NDArray[np.int64
 # ----------------------------------------------------------------------------------------------
 
 
-def _viterbi_blocks(buf, obs, blk, ptr, code, logp, logqt, back, halo, K, parts, chunk,
-                    alive):  # pragma: no cover - compiled below
+def _viterbi_blocks(
+    buf, obs, blk, ptr, code, logp, logqt, back, halo, K, parts, chunk, alive
+):  # pragma: no cover - compiled below
     """Max-product recursion in blocks of K steps, ``parts`` independent trapezoids per block.
 
     ``buf`` ``(K + 1, N)`` float64 rotating score rows: row ``t % (K + 1)`` holds the scores
@@ -449,8 +488,9 @@ def _compiled(py_func: Any, suffix: str, **options: Any) -> Any:
     entry (it is keyed by the function's qualified name and line, not by the options), or
     whichever was compiled first is silently loaded for both.
     """
-    f = types.FunctionType(py_func.__code__, py_func.__globals__, py_func.__name__ + suffix,
-                           py_func.__defaults__, py_func.__closure__)
+    f = types.FunctionType(
+        py_func.__code__, py_func.__globals__, py_func.__name__ + suffix, py_func.__defaults__, py_func.__closure__
+    )
     f.__qualname__ = py_func.__qualname__ + suffix
     f.__doc__ = py_func.__doc__
     return numba.njit(cache=True, **options)(f)
@@ -501,7 +541,7 @@ def _forward_pass(buf, obs, blk, ptr, code, p, qt, every, store, scales, halo): 
             acc = 0.0
             for e in range(ptr[b, j], ptr[b, j + 1]):
                 c = code[e]
-                acc += cur[c & 0x0FFFFFFF] * p[e] * qr[c >> 28]
+                acc += cur[c & 0x0FFFFFFF] * (p[e] * qr[c >> 28])
             nxt[j] = acc
             total += acc
         scales[t] = total
@@ -544,6 +584,408 @@ _forward_parallel = _compiled(_forward_pass, "_parallel", parallel=True)
 _forward_serial = _compiled(_forward_pass, "_serial")
 _backward_parallel = _compiled(_backward_block, "_parallel", parallel=True)
 _backward_serial = _compiled(_backward_block, "_serial")
+
+
+# ----------------------------------------------------------------------------------------------
+# Fused single-thread passes of localize (small and medium chains)
+# ----------------------------------------------------------------------------------------------
+
+
+_MASK = np.uint32(CELL_MASK)
+_SHIFT = np.uint32(SYM_SHIFT)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _push_forward(obs, blk, ptr, code, p, qt, w, alphas, win, scales, act):  # pragma: no cover
+    """Scaled forward recursion over all T + 1 stored vectors, pushing each live cell's mass
+    to its successors (by-source structure).
+
+    ``alphas`` ``(T + 1, N)``: row 0 holds the normalised start on entry; row t + 1 receives
+    the normalised alpha_{t+1} in the window ``win[t + 1] = [lo, hi)`` of the cells that can
+    receive mass (zeroed here; the rest of the row is left as it was, so a reused buffer is
+    fine), ``scales[t]`` its pre-normalisation sum. ``w`` is the weight table of
+    :class:`Successors` (``(9, 0)``: the products are formed here). ``act`` ``(N,)`` scratch.
+
+    Sources are visited in ascending id, so every destination accumulates its terms
+    ``alpha_t[i] * (P_ij * Q[sym_ij, o_t])`` in ascending source order, as the by-destination
+    kernel (:func:`_forward_pass`) does: the vectors are the same bit for bit, but only the
+    successors of cells holding mass are visited (a deterministic start touches a handful at
+    first). Unsigned cell ids spare the negative-index checks.
+
+    Returns ``(first step with zero mass or -1, smallest positive normalised value seen)``.
+    """
+    n = alphas.shape[1]
+    T = obs.size
+    tables = w.shape[1] > 0
+    m = 0
+    low = np.inf
+    a0 = alphas[0]
+    for j in range(n):
+        if a0[j] > 0.0:
+            act[m] = j
+            m += 1
+            low = min(low, a0[j])
+    win[0, 0] = 0
+    win[0, 1] = n
+    for t in range(T):
+        cur = alphas[t]
+        nxt = alphas[t + 1]
+        b = blk[t]
+        lo = n
+        hi = 0
+        for k in range(m):  # destinations ascend within a source
+            i = act[k]
+            e0 = ptr[b, i]
+            e1 = ptr[b, i + 1]
+            if e1 > e0:
+                lo = min(lo, np.int64(code[e0] & _MASK))
+                hi = max(hi, np.int64(code[e1 - 1] & _MASK) + 1)
+        hi = max(hi, lo)
+        win[t + 1, 0] = lo
+        win[t + 1, 1] = hi
+        nxt[lo:hi] = 0.0
+        qr = qt[obs[t]]
+        wr = w[obs[t]]
+        for k in range(m):
+            i = act[k]
+            a = cur[i]
+            if tables:
+                for e in range(ptr[b, i], ptr[b, i + 1]):
+                    nxt[code[e] & _MASK] += a * wr[e]
+            else:
+                for e in range(ptr[b, i], ptr[b, i + 1]):
+                    c = code[e]
+                    nxt[c & _MASK] += a * (p[e] * qr[c >> _SHIFT])
+        total = 0.0
+        for j in range(lo, hi):
+            total += nxt[j]
+        scales[t] = total
+        if not (total > 0.0 and total < np.inf):
+            return t, low
+        inv = 1.0 / total
+        m = 0
+        for j in range(lo, hi):
+            x = nxt[j] * inv
+            nxt[j] = x
+            if x > 0.0:
+                act[m] = j
+                m += 1
+                low = min(low, x)
+    return -1, low
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _viterbi_within(obs, blk, ptr, code, logp, logqt, gam, theta, scores, seen, seen_ptr):  # pragma: no cover - jit
+    """Max-product recursion pushing only from cells whose posterior marginal ``gam[t, i]`` is
+    at least ``theta`` (``theta = 0``: every cell with a finite score, ``gam`` unused: the plain
+    recursion).
+
+    ``scores`` ``(T + 1, N)``: -inf except row 0 (log pi) and the cells listed in ``seen``
+    (by a previous call; reset here); row t + 1 receives the scores after step t,
+    ``max_i scores[t, i] + log P_ij + log Q[sym_ij, o_t]`` over the pushing cells, with the
+    float operations of :func:`_viterbi_blocks`. ``seen`` ``((T + 1) N,)`` and ``seen_ptr``
+    ``(T + 2,)`` list the cells given a finite score at each step (step t's in
+    ``seen[seen_ptr[t]:seen_ptr[t + 1]]``), so a step costs the cells reached, not N.
+
+    With a ``theta`` below the posterior of every optimal path's cells, those cells get their
+    exact scores and every other cell at most its exact score, which is all
+    :func:`_backtrack_scores` needs (see :func:`_fused`). Returns the first step after which
+    every score is -inf, or -1."""
+    n = scores.shape[1]
+    T = obs.size
+    for t in range(1, T + 1):  # forget the previous call
+        row = scores[t]
+        for k in range(seen_ptr[t], seen_ptr[t + 1]):
+            row[seen[k]] = -np.inf
+    q = 0
+    for j in range(n):
+        if scores[0, j] > -np.inf:
+            seen[q] = j
+            q += 1
+    seen_ptr[0] = 0
+    seen_ptr[1] = q
+    every = not theta > 0.0
+    for t in range(T):
+        cv = scores[t]
+        nv = scores[t + 1]
+        g = gam[t]
+        b = blk[t]
+        lq = logqt[obs[t]]
+        for k in range(seen_ptr[t], seen_ptr[t + 1]):
+            i = seen[k]
+            if every or g[i] >= theta:
+                v = cv[i]
+                for e in range(ptr[b, i], ptr[b, i + 1]):
+                    c = code[e]
+                    j = c & _MASK
+                    old = nv[j]
+                    new = max(old, v + logp[e] + lq[c >> _SHIFT])
+                    if old == -np.inf and new > -np.inf:
+                        seen[q] = j
+                        q += 1
+                    nv[j] = new
+        seen_ptr[t + 2] = q
+        if q == seen_ptr[t + 1]:
+            for u in range(t + 2, T + 2):
+                seen_ptr[u] = q
+            return t
+    return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def _greedy_path(gam, win, blk, ptr, code):  # pragma: no cover - jit
+    """A path that follows the transitions: the most probable cell at step 0, then at each step
+    the successor of the current cell with the highest posterior marginal (first on ties;
+    ``gam`` rows are read inside their windows ``win`` only)."""
+    T = gam.shape[0] - 1
+    path = np.empty(T + 1, dtype=np.int64)
+    path[0] = np.argmax(gam[0])
+    for t in range(T):
+        i = path[t]
+        b = blk[t]
+        g = gam[t + 1]
+        lo = win[t + 1, 0]
+        hi = win[t + 1, 1]
+        best = -1.0
+        arg = i
+        for e in range(ptr[b, i], ptr[b, i + 1]):
+            j = np.int64(code[e] & _MASK)
+            x = g[j] if lo <= j < hi else 0.0
+            if x > best:
+                best = x
+                arg = j
+        path[t + 1] = arg
+    return path
+
+
+@numba.njit(cache=True, nogil=True)
+def _backtrack_scores(last, scores, obs, blk, ptr, code, logp, logqt):  # pragma: no cover - jit
+    """Viterbi path ending in cell ``last`` from the stored score rows (by-destination
+    structure): the predecessor of ``j`` at step t is the first slot attaining
+    ``max_i scores[t, i] + log P_ij + log Q[sym_ij, o_t]``, the same float operations and tie
+    rule as the back-pointers of :func:`_viterbi_blocks`. ``(T + 1,)`` int64."""
+    T = obs.size
+    path = np.empty(T + 1, dtype=np.int64)
+    path[T] = last
+    for t in range(T - 1, -1, -1):
+        j = path[t + 1]
+        b = blk[t]
+        cur = scores[t]
+        lq = logqt[obs[t]]
+        best = -np.inf
+        arg = ptr[b, j]
+        for e in range(ptr[b, j], ptr[b, j + 1]):
+            c = code[e]
+            val = cur[c & 0x0FFFFFFF] + logp[e] + lq[c >> 28]
+            if val > best:
+                best = val
+                arg = e
+        path[t] = np.int64(code[arg] & 0x0FFFFFFF)
+    return path
+
+
+@numba.njit(cache=True, nogil=True)
+def _path_terms(path, blk, ptr, code, p):  # pragma: no cover - jit
+    """``P[x_t, x_{t+1}]`` (0 when absent) and the true symbol (0 when absent) of each step of
+    a path, looked up in the by-source structure."""
+    T = path.size - 1
+    pij = np.zeros(T, dtype=np.float64)
+    sym = np.zeros(T, dtype=np.int64)
+    for t in range(T):
+        b = blk[t]
+        i = path[t]
+        j = path[t + 1]
+        for e in range(ptr[b, i], ptr[b, i + 1]):
+            if np.int64(code[e] & 0x0FFFFFFF) == j:
+                pij[t] = p[e]
+                sym[t] = np.int64(code[e] >> 28)
+                break
+    return pij, sym
+
+
+#: supports of at most this many cells are sorted outright by :func:`_credible_count`
+CRED_SORT_MAX = 32
+#: :func:`_credible_count` lowers its cut by this factor per pass
+_CRED_STEP = 2.0**-10
+_EPS = float(np.finfo(np.float64).eps)
+
+
+@numba.njit(cache=True, nogil=True)
+def _credible_top(row, lo, hi, level, area, cut, total):  # pragma: no cover - jit
+    """The credible region of ``row[lo:hi]`` from its positive values ``>= cut`` only (every
+    positive value for ``cut = 0``): those are sorted by decreasing value (stable: lowest cell
+    first among ties) and summed in that order from the largest, which is exactly the start of
+    :func:`credible_region`'s cumulative sum. The threshold is ``level`` times the sorted sum
+    for ``cut = 0`` (as :func:`credible_region`), times ``total`` otherwise. Returns ``(count,
+    area, margin above, margin below)``: the cumulative sums at and before the crossing minus /
+    from the threshold; ``count = -1`` when the values taken do not reach it."""
+    q = 0
+    for k in range(lo, hi):
+        if row[k] > 0.0 and row[k] >= cut:
+            q += 1
+    top = np.empty(q, dtype=np.float64)
+    pos = np.empty(q, dtype=np.int64)
+    r = 0
+    for k in range(lo, hi):
+        if row[k] > 0.0 and row[k] >= cut:
+            top[r] = row[k]
+            pos[r] = k
+            r += 1
+    order = np.argsort(-top, kind="mergesort")
+    if cut <= 0.0:
+        total = 0.0
+        for r in range(q):
+            total += top[order[r]]
+    thr = level * total * (1.0 - 1e-12)
+    run = 0.0
+    prev = 0.0
+    count = -1
+    for r in range(q):
+        prev = run
+        run += top[order[r]]
+        if run >= thr:
+            count = r + 1
+            break
+    if count < 0:
+        if cut > 0.0:
+            return -1, 0.0, 0.0, 0.0
+        count = q  # rounding: the whole support
+    a = 0.0
+    for r in range(count):
+        a += area[pos[order[r]]]
+    return count, a, run - thr, thr - prev
+
+
+@numba.njit(cache=True, nogil=True)
+def _credible_count(row, lo, hi, level, area, total, vmax, m):  # pragma: no cover - jit
+    """Size and area of the smallest set of cells holding ``level`` of the mass of
+    ``row[lo:hi]`` (``m`` positive values summing to ``total`` in cell order, the largest
+    ``vmax``; zeros elsewhere) without sorting the whole support: the same answer as
+    :func:`credible_region`.
+
+    A branch-free pass sums the values above a cut (the largest value times
+    :data:`_CRED_STEP`, lowered by that factor until the values above it hold the level of the
+    mass with room to spare); only those are sorted, and their cumulative sum in sorted order is
+    exactly the start of the full sorted sum. The one difference from sorting everything is the
+    total that sets the threshold (summed in cell order here, in sorted order there): the
+    answer is kept only when the cumulative sums around the crossing clear the threshold by more
+    than that rounding (``4 (m + 2) eps`` of the total); otherwise the whole support is sorted.
+    """
+    if m == 0:
+        return 0, 0.0
+    if m > CRED_SORT_MAX:
+        tol = 4.0 * (m + 2) * _EPS * total
+        thr = level * total * (1.0 - 1e-12)
+        cut = vmax
+        while True:
+            cut *= _CRED_STEP
+            if cut < 1e-300:
+                break
+            s = 0.0
+            for k in range(lo, hi):
+                v = row[k]
+                s += v if v >= cut else 0.0
+            if s >= thr + 2.0 * tol:
+                count, a, above, below = _credible_top(row, lo, hi, level, area, cut, total)
+                if count > 0 and above > tol and below > tol:
+                    return count, a
+                break
+    count, a, _, _ = _credible_top(row, lo, hi, level, area, 0.0, 0.0)
+    return count, a
+
+
+@numba.njit(cache=True, nogil=True)
+def _summarise(t, row, lo, hi, area, level, map_cells, map_prob, cred_n, cred_area):  # pragma: no cover - jit
+    """Per-step summaries of one normalised marginal ``row`` (zero outside ``[lo, hi)``): MAP
+    cell (lowest id among ties, as ``np.argmax``), its probability, the credible region's
+    size and area."""
+    total = 0.0
+    best = -1.0
+    arg = 0
+    m = 0
+    for k in range(lo, hi):
+        v = row[k]
+        total += v
+        m += 1 if v > 0.0 else 0
+        if v > best:
+            best = v
+            arg = k
+    if m == 0:
+        arg = 0
+        best = 0.0
+    map_cells[t] = arg
+    map_prob[t] = best
+    cnt, a = _credible_count(row, lo, hi, level, area, total, best, m)
+    cred_n[t] = cnt
+    cred_area[t] = a
+
+
+@numba.njit(cache=True, nogil=True)
+def _summarise_rows(gam, t0, area, level, map_cells, map_prob, cred_n, cred_area):  # pragma: no cover - jit
+    """:func:`_summarise` of each row of ``gam`` (normalised marginals of steps t0, t0 + 1, ...)."""
+    for r in range(gam.shape[0]):
+        _summarise(t0 + r, gam[r], 0, gam.shape[1], area, level, map_cells, map_prob, cred_n, cred_area)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _backward_summaries(
+    obs, blk, ptr, code, p, qt, w, scales, alphas, win, beta, area, level, map_cells, map_prob, cred_n, cred_area
+):  # pragma: no cover - jit
+    """Scaled backward recursion from the stored forward vectors, turning each into its
+    posterior marginal with the per-step summaries, in one sweep from step T down to 0.
+
+    ``alphas`` ``(T + 1, N)`` normalised forward vectors in their windows ``win`` (what lies
+    outside is ignored and left alone); on return each window holds the posterior marginal
+    ``alpha_t beta_t`` over its sum. ``beta`` ``(2, N)`` holds beta_T in row ``T % 2`` (0 where
+    alpha_T is 0). beta_t is computed only where alpha_t > 0 with the operations of
+    :func:`_backward_block` (the products ``P_ij Q[sym_ij, o_t]`` from the weight table ``w``
+    when it is not empty). Returns False when some marginal's sum was not a positive finite
+    number (overflow), True otherwise."""
+    T = obs.size
+    tables = w.shape[1] > 0
+    ok = True
+    for t in range(T, -1, -1):
+        a = alphas[t]
+        bc = beta[t % 2]
+        lo = win[t, 0]
+        hi = win[t, 1]
+        s = 0.0
+        if t < T:
+            bn = beta[(t + 1) % 2]
+            b = blk[t]
+            qr = qt[obs[t]]
+            wr = w[obs[t]]
+            inv = 1.0 / scales[t]
+            for i in range(lo, hi):
+                if a[i] > 0.0:
+                    acc = 0.0
+                    if tables:
+                        for e in range(ptr[b, i], ptr[b, i + 1]):
+                            acc += wr[e] * bn[code[e] & _MASK]
+                    else:
+                        for e in range(ptr[b, i], ptr[b, i + 1]):
+                            c = code[e]
+                            acc += (p[e] * qr[c >> _SHIFT]) * bn[c & _MASK]
+                    x = acc * inv
+                    bc[i] = x
+                    g = a[i] * x
+                    a[i] = g
+                    s += g
+                else:
+                    bc[i] = 0.0
+        else:
+            for i in range(lo, hi):
+                g = a[i] * bc[i] if a[i] > 0.0 else 0.0
+                a[i] = g
+                s += g
+        if not (s > 0.0 and s < np.inf):
+            ok = False
+            s = 1.0
+        for i in range(lo, hi):
+            a[i] = a[i] / s
+        _summarise(t, a, lo, hi, area, level, map_cells, map_prob, cred_n, cred_area)
+    return ok
+
 
 #: below this many transition entries per step the serial kernels are used: a parallel region
 #: costs microseconds on an idle machine and a scheduler time slice when cores are contended
@@ -691,7 +1133,7 @@ def viterbi(
     buf = np.empty((K + 1, hmm.n), dtype=np.float64)
     with np.errstate(divide="ignore"):
         buf[0] = np.log(pi)
-    logqt = np.ascontiguousarray(hmm.logQ.T)
+    logqt = hmm.logQt
     alive = np.zeros((parts, obs.size), dtype=np.int64)
     kernel = _viterbi_parallel if parts > 1 else _viterbi_serial
     dead = kernel(buf, obs, blk, ptr, code, logp, logqt, back, halo, K, parts, CHUNK_CELLS, alive)
@@ -704,8 +1146,9 @@ def viterbi(
     if not np.isfinite(final[last]):
         step = obs.size - 1
         raise ImpossibleLogError(
-            step, "compass log impossible under the model: no cell allowed by the end fix is "
-            f"reachable after the last reading (step {step})"
+            step,
+            "compass log impossible under the model: no cell allowed by the end fix is "
+            f"reachable after the last reading (step {step})",
         )
     path = _backtrack(last, back, blk, ptr, code)
     del back
@@ -736,9 +1179,14 @@ def path_log_probability(
     return _path_log_probability(hmm, obs, pi, x, _check_end(end_log, hmm.n), start_record)
 
 
-def _path_log_probability(hmm: CompassHMM, obs: NDArray[np.int8], pi: NDArray[np.float64],
-                          x: NDArray[np.int64], end: NDArray[np.float64] | None,
-                          start_record: int) -> float:
+def _path_log_probability(
+    hmm: CompassHMM,
+    obs: NDArray[np.int8],
+    pi: NDArray[np.float64],
+    x: NDArray[np.int64],
+    end: NDArray[np.float64] | None,
+    start_record: int,
+) -> float:
     recs = hmm.step_records(obs.size, start_record)
     src, dst = x[:-1], x[1:]
     pij = np.zeros(obs.size, dtype=np.float64)
@@ -747,9 +1195,23 @@ def _path_log_probability(hmm: CompassHMM, obs: NDArray[np.int8], pi: NDArray[np
         sel = np.flatnonzero(recs == r)
         pij[sel] = np.asarray(hmm.chain.P[int(r)][src[sel], dst[sel]]).ravel()
         sym[sel] = hmm.emission.edge_symbols(hmm.chain, int(r), src[sel], dst[sel])
+    return _sum_path_terms(hmm, obs, pi, x, pij, sym, end)
+
+
+def _sum_path_terms(
+    hmm: CompassHMM,
+    obs: NDArray[np.int8],
+    pi: NDArray[np.float64],
+    x: NDArray[np.int64],
+    pij: NDArray[np.float64],
+    sym: NDArray[np.integer],
+    end: NDArray[np.float64] | None,
+) -> float:
+    """Joint log-probability of path ``x`` from its per-step ``P[x_t, x_{t+1}]`` and true
+    symbols (a symbol is irrelevant where ``pij`` is 0)."""
     with np.errstate(divide="ignore"):
         total = float(np.log(pi[x[0]])) + float(np.sum(np.log(pij)))
-    total += float(np.sum(hmm.logQ[sym, obs]))
+    total += float(np.sum(hmm.logQ[np.where(pij > 0, sym, 0), obs]))
     if end is not None:
         total += float(end[x[-1]])
     return total
@@ -806,19 +1268,16 @@ def credible_region(marginal: ArrayLike, level: float = 0.9) -> NDArray[np.int64
     return nz[order[: min(k, nz.size)]].astype(np.int64)
 
 
-#: above this many non-zero cells, :func:`credible_summary` bins before sorting
-_SORT_LIMIT = 8192
-_BINS = 4096
-_LOG_RANGE = 80.0  # bins cover values within exp(-80) of the largest; smaller ones share a bin
+def _check_level(level: float) -> float:
+    if not 0.0 < level <= 1.0:
+        raise ValueError(f"credible level must be in (0, 1], got {level}")
+    return float(level)
 
 
-def credible_summary(marginal: ArrayLike, level: float, area_km2: NDArray[np.float64]
-                     ) -> tuple[int, float]:
-    """Size and area of :func:`credible_region` without sorting every cell.
-
-    Large supports are binned by ``log(p / max p)`` into :data:`_BINS` bins; the bins above the
-    one where the cumulative mass crosses ``level`` are taken whole and only the crossing bin is
-    sorted, so a step costs O(N) instead of O(N log N). The result equals the sorted one.
+def credible_summary(marginal: ArrayLike, level: float, area_km2: NDArray[np.float64]) -> tuple[int, float]:
+    """Size and area of :func:`credible_region` in O(N) (no full sort; see
+    :func:`_credible_count`). The size always equals the sorted one; the area is the same sum
+    in another order.
 
     Args:
         marginal: ``(N,)`` probabilities.
@@ -828,59 +1287,45 @@ def credible_summary(marginal: ArrayLike, level: float, area_km2: NDArray[np.flo
     Returns:
         ``(number of cells, area in km^2)``.
     """
-    g = np.asarray(marginal, dtype=np.float64)
-    nz = np.flatnonzero(g > 0)
-    if nz.size <= _SORT_LIMIT:
-        reg = credible_region(g, level)
-        return int(reg.size), float(area_km2[reg].sum())
-    if not 0.0 < level <= 1.0:
-        raise ValueError(f"credible level must be in (0, 1], got {level}")
-    v = g[nz]
-    target = level * float(v.sum()) * (1.0 - 1e-12)
-    rel = np.log(v / v.max())  # <= 0
-    b = np.minimum(((-rel) * (_BINS / _LOG_RANGE)).astype(np.int64), _BINS - 1)  # 0 = largest
-    mass = np.bincount(b, weights=v, minlength=_BINS)
-    cum = np.cumsum(mass)
-    cross = int(np.searchsorted(cum, target, side="left"))
-    cross = min(cross, _BINS - 1)
-    above = b < cross
-    need = target - (float(cum[cross - 1]) if cross > 0 else 0.0)
-    inbin = np.flatnonzero(b == cross)
-    vals = v[inbin]
-    order = np.argsort(-vals, kind="stable")
-    cs = np.cumsum(vals[order])
-    k = min(int(np.searchsorted(cs, need, side="left")) + 1, inbin.size)
-    if need <= 0:
-        k = 0
-    count = int(above.sum()) + k
-    area = float(area_km2[nz[above]].sum() + area_km2[nz[inbin[order[:k]]]].sum())
-    return count, area
+    g = np.ascontiguousarray(marginal, dtype=np.float64)
+    _check_level(level)
+    area = np.ascontiguousarray(area_km2, dtype=np.float64)
+    out = (np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64), np.zeros(1))
+    _summarise(0, np.where(g > 0, g, 0.0), 0, g.size, area, float(level), *out)
+    return int(out[2][0]), float(out[3][0])
 
 
 class _Summaries:
-    """Collects per-step summaries of posterior marginals."""
+    """Per-step summaries of posterior marginals (filled by the numba kernels)."""
 
-    def __init__(self, n_states: int, grid: CellGrid, level: float,
-                 path: NDArray[np.int64] | None, dense: NDArray[np.float32] | None) -> None:
+    def __init__(self, n_states: int, grid: CellGrid, level: float) -> None:
         self.map_cells = np.zeros(n_states, dtype=np.int64)
         self.map_prob = np.zeros(n_states, dtype=np.float64)
-        self.path_prob = None if path is None else np.zeros(n_states, dtype=np.float64)
+        self.path_prob: NDArray[np.float64] | None = None
         self.cred_n = np.zeros(n_states, dtype=np.int64)
         self.cred_area = np.zeros(n_states, dtype=np.float64)
-        self.area_km2 = grid.area_m2 / 1e6
+        self.area_km2 = _area_km2(grid)
         self.level = level
-        self.path = path
-        self.dense = dense
 
-    def add(self, t: int, gamma: NDArray[np.float64]) -> None:
-        j = int(np.argmax(gamma))
-        self.map_cells[t] = j
-        self.map_prob[t] = gamma[j]
-        if self.path_prob is not None and self.path is not None:
-            self.path_prob[t] = gamma[self.path[t]]
-        self.cred_n[t], self.cred_area[t] = credible_summary(gamma, self.level, self.area_km2)
-        if self.dense is not None:
-            self.dense[t] = gamma
+    def outputs(self) -> tuple[Any, ...]:
+        return (self.area_km2, self.level, self.map_cells, self.map_prob, self.cred_n, self.cred_area)
+
+    def posterior(self, log_lik: float, final: NDArray[np.float64], dense: NDArray[np.float32] | None) -> Posterior:
+        return Posterior(
+            log_likelihood=log_lik,
+            level=self.level,
+            map_cells=self.map_cells,
+            map_prob=self.map_prob,
+            path_prob=self.path_prob,
+            credible_cells=self.cred_n,
+            credible_area_km2=self.cred_area,
+            final=final,
+            marginals=dense,
+        )
+
+
+def _area_km2(grid: CellGrid) -> NDArray[np.float64]:
+    return np.ascontiguousarray(grid.area_m2 / 1e6, dtype=np.float64)
 
 
 def _normalise_rows(block: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -888,6 +1333,235 @@ def _normalise_rows(block: NDArray[np.float64]) -> NDArray[np.float64]:
     s = block.sum(axis=1, keepdims=True)
     block /= np.where(s > 0, s, 1.0)
     return block
+
+
+#: the fused passes keep all T + 1 forward vectors and (for the Viterbi) score rows, 8 bytes
+#: each per cell and step: "auto" uses them up to this many ``(T + 1) * N`` entries (32 MiB)
+FUSED_MAX_ENTRIES = 2_000_000
+#: each thread keeps the buffers of its last fused call up to this size for the next one
+#: (allocating fresh ones costs a page fault per 4 KiB: ~1 ms for the sample model at T = 100)
+WORKSPACE_MAX_BYTES = 16 * 2**20
+
+
+def _use_fused(method: Method | str, parts: int, n: int, T: int) -> bool:
+    if method == "auto":
+        return parts == 1 and (T + 1) * n <= FUSED_MAX_ENTRIES
+    if method in ("fused", "checkpointed"):
+        return method == "fused"
+    raise ValueError(f"unknown method {method!r}; choose auto, fused or checkpointed")
+
+
+def _entries_per_step(hmm: CompassHMM, used: Sequence[int]) -> int:
+    return int(sum(hmm.links(r, "src").code.size for r in used) // len(used))
+
+
+class _Workspace:
+    """Buffers of the fused passes for T + 1 <= ``rows`` steps over ``n`` cells. ``scores``
+    holds -inf except the cells listed by ``seen``/``seen_ptr`` (see :func:`_viterbi_within`);
+    the other buffers hold garbage outside what a call writes."""
+
+    def __init__(self, rows: int, n: int) -> None:
+        self.rows, self.n = rows, n
+        self.alphas = np.empty((rows, n), dtype=np.float64)
+        self.scores = np.full((rows, n), -np.inf)
+        self.seen = np.empty(rows * n, dtype=np.int64)
+        self.seen_ptr = np.zeros(rows + 1, dtype=np.int64)
+        self.win = np.empty((rows, 2), dtype=np.int64)
+        self.beta = np.empty((2, n), dtype=np.float64)
+        self.act = np.empty(n, dtype=np.int64)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.alphas.nbytes + self.scores.nbytes + self.seen.nbytes)
+
+    def clear_scores(self) -> None:
+        """Reset the score cells a call left (so views of other lengths may reuse them)."""
+        s, ptr = self.scores, self.seen_ptr
+        for t in range(1, self.rows):
+            if ptr[t + 1] > ptr[t]:
+                s[t, self.seen[ptr[t] : ptr[t + 1]]] = -np.inf
+        ptr[:] = 0
+
+
+_local = threading.local()
+
+
+def _workspace(T: int, n: int) -> _Workspace:
+    """This thread's buffers for T + 1 steps over n cells (kept for the next call up to
+    :data:`WORKSPACE_MAX_BYTES`; a thread keeps one set, for the last shape it used)."""
+    ws: _Workspace | None = getattr(_local, "workspace", None)
+    if ws is not None and ws.n == n and ws.rows == T + 1:
+        return ws
+    new = _Workspace(T + 1, n)
+    _local.workspace = new if new.nbytes <= WORKSPACE_MAX_BYTES else None
+    return new
+
+
+#: the restricted Viterbi of :func:`_fused` trusts posterior marginals down to this value
+_MIN_TRUSTED_POSTERIOR = 1e-250
+#: ... when no normalised forward value (times the smallest transition weight) fell below this
+#: one, so no product underflowed on the way
+_MIN_TRUSTED_PRODUCT = 1e-290
+#: first threshold tried when the greedy path's bound is lower (most paths clear it)
+_THETA_FIRST = 1e-6
+
+
+def _fused(
+    hmm: CompassHMM,
+    obs: NDArray[np.int8],
+    pi: NDArray[np.float64],
+    end: NDArray[np.float64] | None,
+    used: list[int],
+    blk: NDArray[np.int64],
+    *,
+    do_viterbi: bool,
+    path: NDArray[np.int64] | None,
+    level: float,
+    marginals: bool,
+) -> tuple[ViterbiResult | None, Posterior]:
+    """Forward-backward with its summaries in two single-thread sweeps over all T + 1 stored
+    forward vectors (:func:`_push_forward`, :func:`_backward_summaries`), then, with
+    ``do_viterbi``, the Viterbi path restricted to the cells its posterior allows; the
+    summaries then report the marginal of that path (else of ``path``). ``O(T N)`` memory in
+    per-thread buffers reused across calls, no per-step Python.
+
+    Why the restriction is exact: the posterior marginal of a cell is at least the posterior
+    probability of any single path through it, so every cell of a most likely path x* has
+    ``gamma_t(x*_t) >= P(x*, readings) / P(readings) >= exp(V - log L)`` for any path of
+    log-probability V (the path following the highest marginals, :func:`_greedy_path`, or the
+    best path found among the cells above :data:`_THETA_FIRST`). The max-product recursion
+    pushing only from cells above that bound (halved against rounding, and lowered by the
+    float32 rounding of log P that the Viterbi optimises) gives every cell of every most
+    likely path its exact score and every other cell a score no higher than its exact one, so
+    the final argmax and the back-pointers, ties included, are those of :func:`viterbi`: the
+    same path, bit for bit. Posteriors this small are trusted only above
+    :data:`_MIN_TRUSTED_POSTERIOR` and when no product underflowed in the forward pass;
+    otherwise (and for impossible logs) the plain recursion runs."""
+    n, T = hmm.n, int(obs.size)
+    succ = [hmm.successors(r) for r in used]
+    ptr, (code, p, logp) = _stack(succ, ("code", "p", "logp"))
+    w = _stack_weights(succ)
+    ws = _workspace(T, n)
+    win = ws.win
+    # the dense marginals must be zero outside the windows: a fresh buffer
+    alphas = np.zeros((T + 1, n), dtype=np.float64) if marginals else ws.alphas
+    alphas[0] = pi
+    scales = np.empty(T, dtype=np.float64)
+    fdead, low = _push_forward(obs, blk, ptr, code, p, hmm.Qt, w, alphas, win, scales, ws.act)
+    vit = _Restricted(hmm, obs, pi, end, used, blk, ptr, code, p, logp, alphas, ws) if do_viterbi else None
+    if fdead >= 0:
+        if vit is not None:  # the Viterbi's error comes first (as viterbi() before forward_backward())
+            vit.run(0.0)
+        raise ImpossibleLogError(int(fdead), _impossible_message(obs, int(fdead)))
+    lo, hi = win[T]
+    alpha_T = np.zeros(n, dtype=np.float64)  # the row holds stale values outside its window
+    alpha_T[lo:hi] = alphas[T, lo:hi]
+    beta_T, log_c_end = _end_beta(alpha_T, end, T)  # the Viterbi's end-fix error, same words
+    log_lik = float(np.sum(np.log(scales)) + log_c_end)
+    ws.beta[T % 2] = beta_T
+    summ = _Summaries(T + 1, hmm.chain.grid, level)
+    ok = _backward_summaries(obs, blk, ptr, code, p, hmm.Qt, w, scales, alphas, win, ws.beta, *summ.outputs())
+    final = alpha_T
+    final[lo:hi] = alphas[T, lo:hi]
+    vres = None
+    if vit is not None:  # alphas now holds the marginals
+        weight = min(float(sc.p.min(initial=1.0)) for sc in succ) * float(hmm.Q[hmm.Q > 0].min())
+        if ok and low * weight >= _MIN_TRUSTED_PRODUCT:
+            slack = math.log(2.0) + 2.0 * float(np.array([sc.logp_error for sc in succ])[blk].sum())
+
+            def bound(v: float) -> float:  # posterior of a path of log-probability v, lowered
+                b = v - log_lik - slack
+                return math.exp(b) if np.isfinite(b) and b >= math.log(_MIN_TRUSTED_POSTERIOR) else 0.0
+
+            theta = bound(vit.score(_greedy_path(alphas, win, blk, ptr, code)))
+            if theta < _THETA_FIRST:  # try the cells above a guess: exact if its path clears it
+                trial = vit.run(_THETA_FIRST)
+                if trial is not None and bound(trial.log_probability) >= _THETA_FIRST:
+                    vres = trial
+                elif trial is not None:
+                    theta = max(theta, bound(trial.log_probability))
+            if vres is None and theta > 0.0:
+                vres = vit.run(theta)
+        if vres is None:
+            vres = vit.run(0.0)
+        assert vres is not None
+        path = vres.path
+    if path is not None:
+        inside = (path >= win[:, 0]) & (path < win[:, 1])
+        summ.path_prob = np.where(inside, alphas[np.arange(T + 1), path], 0.0)
+    dense = alphas.astype(np.float32) if marginals else None
+    return vres, summ.posterior(log_lik, final, dense)
+
+
+def _stack_weights(succ: Sequence[Successors]) -> NDArray[np.float64]:
+    """The weight tables of the records, concatenated like :func:`_stack` (``(9, 0)`` unless
+    every record has one)."""
+    if any(sc.w.shape[1] != sc.p.size for sc in succ):
+        return np.empty((N_SYMBOLS, 0), dtype=np.float64)
+    if len(succ) == 1:
+        return succ[0].w
+    return np.concatenate([sc.w for sc in succ], axis=1)
+
+
+class _Restricted:
+    """The Viterbi recursion of :func:`_fused` over its stacked by-source structure, restricted
+    to the cells whose posterior marginal (``gam``) is at least a threshold; score rows in the
+    workspace (left all -inf past row 0 when done, for the next call)."""
+
+    def __init__(
+        self,
+        hmm: CompassHMM,
+        obs: NDArray[np.int8],
+        pi: NDArray[np.float64],
+        end: NDArray[np.float64] | None,
+        used: list[int],
+        blk: NDArray[np.int64],
+        ptr: NDArray[np.int64],
+        code: NDArray[np.uint32],
+        p: NDArray[np.float64],
+        logp: NDArray[np.float32],
+        gam: NDArray[np.float64],
+        ws: _Workspace,
+    ) -> None:
+        self.hmm, self.obs, self.pi, self.end, self.used, self.blk = hmm, obs, pi, end, used, blk
+        self.ptr, self.code, self.p, self.logp, self.gam, self.ws = ptr, code, p, logp, gam, ws
+
+    def score(self, path: NDArray[np.int64]) -> float:
+        """Exact joint log-probability of a path (``-inf`` if it is impossible)."""
+        pij, sym = _path_terms(path, self.blk, self.ptr, self.code, self.p)
+        return _sum_path_terms(self.hmm, self.obs, self.pi, path, pij, sym, self.end)
+
+    def run(self, theta: float) -> ViterbiResult | None:
+        """Most likely path among those through cells of marginal ``>= theta`` (``None`` if there
+        is none); ``theta = 0`` is the plain recursion, with the errors of :func:`viterbi`."""
+        hmm, obs, T, ws = self.hmm, self.obs, int(self.obs.size), self.ws
+        scores = ws.scores
+        try:
+            with np.errstate(divide="ignore"):
+                np.log(self.pi, out=scores[0])
+            dead = _viterbi_within(
+                obs, self.blk, self.ptr, self.code, self.logp, hmm.logQt, self.gam, theta, scores, ws.seen, ws.seen_ptr
+            )
+            if dead >= 0:
+                if theta > 0.0:
+                    return None
+                raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
+            final = scores[T] if self.end is None else scores[T] + self.end
+            last = int(np.argmax(final))
+            if not np.isfinite(final[last]):
+                if theta > 0.0:
+                    return None
+                raise ImpossibleLogError(
+                    T - 1,
+                    "compass log impossible under the model: no cell allowed by the end "
+                    f"fix is reachable after the last reading (step {T - 1})",
+                )
+            ptr_d, (code_d, logp_d) = _stack([hmm.predecessors(r) for r in self.used], ("code", "logp"))
+            path = _backtrack_scores(last, scores, obs, self.blk, ptr_d, code_d, logp_d, hmm.logQt)
+        except BaseException:
+            ws.clear_scores()
+            raise
+        return ViterbiResult(path=path, log_probability=self.score(path))
 
 
 def forward_backward(
@@ -903,8 +1577,9 @@ def forward_backward(
     max_dense: int = MAX_DENSE_ENTRIES,
     emission: Emission | None = None,
     threads: int | None = None,
+    method: Method | str = "auto",
 ) -> Posterior:
-    """Posterior marginals of the cell at every step (scaled forward-backward, checkpointed).
+    """Posterior marginals of the cell at every step (scaled forward-backward).
 
     Args:
         model, observations, start_prob, end_log, start_record, emission, threads: as
@@ -913,8 +1588,13 @@ def forward_backward(
         level: credible-region probability (0.9 = smallest set holding >= 90 %).
         marginals: also return the dense ``(T + 1, N)`` float32 marginals; refused (ValueError)
             above ``max_dense`` entries, use the summaries instead.
+        method: ``"fused"``: two single-thread sweeps keeping all T + 1 forward vectors
+            (``8 (T + 1) N`` bytes; :func:`_fused`); ``"checkpointed"``: forward vectors kept
+            every ``~sqrt(T)`` steps and recomputed per block (``O(sqrt(T) N)`` memory, parallel
+            kernels); ``"auto"`` (default): fused for a single thread up to
+            :data:`FUSED_MAX_ENTRIES` entries, else checkpointed. Same results either way.
 
-    Memory is ``O(sqrt(T) * N)`` float64 without ``marginals``. Each marginal sums to 1.
+    Each marginal sums to 1.
 
     Raises:
         ImpossibleLogError: as :func:`viterbi`.
@@ -923,27 +1603,47 @@ def forward_backward(
     obs = _check_obs(observations)
     pi = _check_start(start_prob, hmm.n)
     end = _check_end(end_log, hmm.n)
+    level = _check_level(level)
     n, T = hmm.n, int(obs.size)
-    p_arr = None if path is None else np.asarray(path, dtype=np.int64)
+    p_arr = None if path is None else np.ascontiguousarray(path, dtype=np.int64)
     if p_arr is not None and p_arr.shape != (T + 1,):
         raise ValueError(f"path must have T + 1 = {T + 1} cells, got shape {p_arr.shape}")
-    dense = None
-    if marginals:
-        if (T + 1) * n > max_dense:
-            raise ValueError(
-                f"dense marginals would hold {(T + 1) * n:,} values (> {max_dense:,}); "
-                "use the per-step summaries (marginals=False)"
-            )
-        dense = np.zeros((T + 1, n), dtype=np.float32)
+    if marginals and (T + 1) * n > max_dense:
+        raise ValueError(
+            f"dense marginals would hold {(T + 1) * n:,} values (> {max_dense:,}); "
+            "use the per-step summaries (marginals=False)"
+        )
     used, blk = _plan(hmm, T, start_record)
+    parts = _threads(threads, _entries_per_step(hmm, used))
+    if _use_fused(method, parts, n, T):
+        return _fused(hmm, obs, pi, end, used, blk, do_viterbi=False, path=p_arr, level=level, marginals=marginals)[1]
+    return _checkpointed(hmm, obs, pi, end, used, blk, parts, p_arr, level, marginals)
+
+
+def _checkpointed(
+    hmm: CompassHMM,
+    obs: NDArray[np.int8],
+    pi: NDArray[np.float64],
+    end: NDArray[np.float64] | None,
+    used: list[int],
+    blk: NDArray[np.int64],
+    parts: int,
+    path: NDArray[np.int64] | None,
+    level: float,
+    marginals: bool,
+) -> Posterior:
+    """Forward-backward in ``O(sqrt(T) N)`` memory: the forward pass keeps a checkpoint every
+    ``K = ceil(sqrt(T + 1))`` steps, the backward pass recomputes each block's forward vectors
+    from its checkpoint; parallel kernels when ``parts > 1``."""
+    n, T = hmm.n, int(obs.size)
+    dense = np.zeros((T + 1, n), dtype=np.float32) if marginals else None
     fwd_links = [hmm.links(r, "dst") for r in used]
     halo = max(lk.halo for lk in fwd_links)
     ptr_f, (code_f, p_f) = _stack(fwd_links, ("code", "p"))
     ptr_b, (code_b, p_b) = _stack([hmm.links(r, "src") for r in used], ("code", "p"))
-    qt = np.ascontiguousarray(hmm.Q.T)
-    par = _threads(threads, int(code_f.size // len(used))) > 1
-    fwd = _forward_parallel if par else _forward_serial
-    bwd = _backward_parallel if par else _backward_serial
+    qt = hmm.Qt
+    fwd = _forward_parallel if parts > 1 else _forward_serial
+    bwd = _backward_parallel if parts > 1 else _backward_serial
 
     K = max(1, math.isqrt(T + 1) + (0 if math.isqrt(T + 1) ** 2 == T + 1 else 1))
     n_ck = T // K + 1
@@ -959,9 +1659,14 @@ def forward_backward(
     beta_T, log_c_end = _end_beta(alpha_T, end, T)
     log_lik = float(np.sum(np.log(scales)) + log_c_end)
 
-    summ = _Summaries(T + 1, hmm.chain.grid, level, p_arr, dense)
+    summ = _Summaries(T + 1, hmm.chain.grid, level)
+    path_prob = None if path is None else np.zeros(T + 1, dtype=np.float64)
     gamma_T = _normalise_rows((alpha_T * beta_T)[None, :])[0]
-    summ.add(T, gamma_T)
+    _summarise_rows(gamma_T[None, :], T, *summ.outputs())
+    if path_prob is not None and path is not None:
+        path_prob[T] = gamma_T[path[T]]
+    if dense is not None:
+        dense[T] = gamma_T
     beta_next = beta_T
     for k in range(n_ck - 1, -1, -1):
         s = k * K
@@ -983,17 +1688,18 @@ def forward_backward(
         np.multiply(alphas, out[:m], out=alphas)  # posterior marginals, in place
         del out
         gam = _normalise_rows(alphas)
-        for i in range(m):
-            summ.add(s + i, gam[i])
-    return Posterior(
-        log_likelihood=log_lik, level=level, map_cells=summ.map_cells, map_prob=summ.map_prob,
-        path_prob=summ.path_prob, credible_cells=summ.cred_n, credible_area_km2=summ.cred_area,
-        final=gamma_T, marginals=dense,
-    )
+        _summarise_rows(gam, s, *summ.outputs())
+        if path_prob is not None and path is not None:
+            path_prob[s:e] = gam[np.arange(m), path[s:e]]
+        if dense is not None:
+            dense[s:e] = gam
+    summ.path_prob = path_prob
+    return summ.posterior(log_lik, gamma_T, dense)
 
 
-def _end_beta(alpha_T: NDArray[np.float64], end: NDArray[np.float64] | None, T: int
-              ) -> tuple[NDArray[np.float64], float]:
+def _end_beta(
+    alpha_T: NDArray[np.float64], end: NDArray[np.float64] | None, T: int
+) -> tuple[NDArray[np.float64], float]:
     """Scaled beta at the last step and ``log c_end = log sum_j alpha_T[j] e(j)``, in log space
     so that a sharp soft end fix cannot underflow."""
     if end is None:
@@ -1004,8 +1710,9 @@ def _end_beta(alpha_T: NDArray[np.float64], end: NDArray[np.float64] | None, T: 
     mx = float(s.max())
     if not np.isfinite(mx):
         raise ImpossibleLogError(
-            T - 1, "compass log impossible under the model: no cell allowed by the end fix is "
-            f"reachable after the last reading (step {T - 1})"
+            T - 1,
+            "compass log impossible under the model: no cell allowed by the end fix is "
+            f"reachable after the last reading (step {T - 1})",
         )
     log_c = mx + float(np.log(np.exp(s - mx).sum()))
     with np.errstate(over="ignore"):
@@ -1023,14 +1730,12 @@ def cell_size_m(grid: CellGrid) -> float:
     return float(np.median(np.sqrt(grid.dx * grid.dy)))
 
 
-def _snap(grid: CellGrid, lon: float, lat: float, what: str, max_offset_km: float | None
-          ) -> tuple[int, float, float]:
+def _snap(grid: CellGrid, lon: float, lat: float, what: str, max_offset_km: float | None) -> tuple[int, float, float]:
     """Nearest water cell of a fix and the fix on the local plane; LogError if too far."""
     if not (np.isfinite(lon) and np.isfinite(lat)):
         raise LogError(f"{what} fix must have finite coordinates, got lat={lat}, lon={lon}")
     cell, dist = grid.locate(np.float64(lon), np.float64(lat))
-    limit_m = (MAX_OFFSET_CELLS * cell_size_m(grid) if max_offset_km is None
-               else 1000.0 * max_offset_km)
+    limit_m = MAX_OFFSET_CELLS * cell_size_m(grid) if max_offset_km is None else 1000.0 * max_offset_km
     d = float(dist)
     if d > limit_m:
         raise LogError(
@@ -1087,9 +1792,7 @@ def start_distribution(
     elif mode == "uniform":
         pi[:] = 1.0 / grid.n
     else:
-        raise ValueError(
-            f"unknown start mode {mode!r}; choose deterministic, neighbourhood or uniform"
-        )
+        raise ValueError(f"unknown start mode {mode!r}; choose deterministic, neighbourhood or uniform")
     return pi
 
 
@@ -1209,8 +1912,7 @@ class Track:
             "absorption": None if self.absorption is None else [float(a) for a in self.absorption],
             "attractors": None if self.attractor_labels is None else list(self.attractor_labels),
         }
-        return {"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords},
-                "properties": props}
+        return {"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords}, "properties": props}
 
 
 def _iso(t: np.datetime64) -> str:
@@ -1248,6 +1950,7 @@ def localize(
     level: float = 0.9,
     max_offset_km: float | None = None,
     threads: int | None = None,
+    method: Method | str = "auto",
 ) -> Track:
     """Localize a drifter from its compass log: Viterbi track plus posterior summaries.
 
@@ -1264,6 +1967,11 @@ def localize(
         level: credible-region probability.
         max_offset_km: farthest a fix may lie from water (default 3 cell sizes).
         threads: parallel parts for the kernels (default: automatic, see :func:`viterbi`).
+        method: ``"fused"`` (Viterbi and the forward pass in one single-thread sweep, the
+            backward pass with the summaries in another, all forward vectors kept),
+            ``"checkpointed"`` (:func:`viterbi` then :func:`forward_backward`, bounded memory,
+            parallel for large chains) or ``"auto"`` (see :func:`forward_backward`). Same
+            track either way.
 
     Raises:
         LogError: interval mismatch, fix on land or outside the grid, bad options.
@@ -1274,21 +1982,57 @@ def localize(
     grid = chain.grid
     check_interval(chain, log)
     if isinstance(start, str):
-        pi = start_distribution(grid, log.start.lon, log.start.lat, start, radius_km=radius_km,
-                                ring=ring, max_offset_km=max_offset_km)
+        pi = start_distribution(
+            grid, log.start.lon, log.start.lat, start, radius_km=radius_km, ring=ring, max_offset_km=max_offset_km
+        )
     else:
         pi = _check_start(start, grid.n)
     end_log = None
     if log.end is not None and end != "ignore":
-        end_log = end_log_weights(grid, log.end.lon, log.end.lat, end, sigma_km=end_sigma_km,
-                                  radius_km=end_radius_km, max_offset_km=max_offset_km)
+        end_log = end_log_weights(
+            grid,
+            log.end.lon,
+            log.end.lat,
+            end,
+            sigma_km=end_sigma_km,
+            radius_km=end_radius_km,
+            max_offset_km=max_offset_km,
+        )
     elif end not in ("soft", "hard", "ignore"):
         raise ValueError(f"unknown end mode {end!r}; choose soft, hard or ignore")
     rec = record_for_time(chain, log.start_time) if start_record is None else int(start_record)
     obs = log.observations
-    vit = viterbi(hmm, obs, pi, end_log=end_log, start_record=rec, threads=threads)
-    post = forward_backward(hmm, obs, pi, end_log=end_log, start_record=rec, path=vit.path,
-                            level=level, threads=threads)
+    level = _check_level(level)
+    used, blk = _plan(hmm, obs.size, rec)
+    parts = _threads(threads, _entries_per_step(hmm, used))
+    if _use_fused(method, parts, grid.n, int(obs.size)):
+        fused, post = _fused(
+            hmm,
+            obs,
+            pi,
+            _check_end(end_log, grid.n),
+            used,
+            blk,
+            do_viterbi=True,
+            path=None,
+            level=level,
+            marginals=False,
+        )
+        assert fused is not None
+        vit = fused
+    else:
+        vit = viterbi(hmm, obs, pi, end_log=end_log, start_record=rec, threads=threads)
+        post = forward_backward(
+            hmm,
+            obs,
+            pi,
+            end_log=end_log,
+            start_record=rec,
+            path=vit.path,
+            level=level,
+            threads=threads,
+            method="checkpointed",
+        )
     assert post.path_prob is not None
     regions = final_region = absorption = labels = None
     if groups is not None:

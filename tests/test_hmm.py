@@ -34,8 +34,7 @@ from driftloc.hmm import (
 from driftloc.log import CompassLog
 from driftloc.roms import read_layer
 
-SETTINGS = settings(max_examples=40, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # ---------------------------------------------------------------------------------------------
 # tiny models
@@ -48,21 +47,41 @@ def regular_grid(ny: int, nx: int, cell_m: float = 1000.0) -> CellGrid:
     x = (ix * cell_m).astype(np.float64)
     y = (iy * cell_m).astype(np.float64)
     lon, lat = proj.inverse(x, y)
-    return CellGrid(shape=(ny, nx), index=np.arange(ny * nx, dtype=np.int64), lon=lon, lat=lat,
-                    x=x, y=y, dx=np.full(ny * nx, cell_m), dy=np.full(ny * nx, cell_m),
-                    projection=proj)
+    return CellGrid(
+        shape=(ny, nx),
+        index=np.arange(ny * nx, dtype=np.int64),
+        lon=lon,
+        lat=lat,
+        x=x,
+        y=y,
+        dx=np.full(ny * nx, cell_m),
+        dy=np.full(ny * nx, cell_m),
+        projection=proj,
+    )
 
 
-def make_chain(grid: CellGrid, mats: list[np.ndarray], u: np.ndarray | None = None,
-               v: np.ndarray | None = None, dt: float = 3600.0) -> Chain:
+def make_chain(
+    grid: CellGrid, mats: list[np.ndarray], u: np.ndarray | None = None, v: np.ndarray | None = None, dt: float = 3600.0
+) -> Chain:
     n_rec = len(mats)
     n = grid.n
     u = np.zeros((n_rec, n)) if u is None else u
     v = np.zeros((n_rec, n)) if v is None else v
     step = np.timedelta64(int(dt), "s")
     times = np.datetime64("2024-01-01T00:00:00", "s") + np.arange(n_rec) * step
-    return Chain(grid=grid, P=tuple(sp.csr_matrix(m) for m in mats), u=u, v=v, times=times, dt=dt,
-                 r=0.8, rule="test", boundary="flow", samples=1, depth=0.0)
+    return Chain(
+        grid=grid,
+        P=tuple(sp.csr_matrix(m) for m in mats),
+        u=u,
+        v=v,
+        times=times,
+        dt=dt,
+        r=0.8,
+        rule="test",
+        boundary="flow",
+        samples=1,
+        depth=0.0,
+    )
 
 
 def random_chain(seed: int, ny: int, nx: int, n_records: int = 1, density: float = 0.4) -> Chain:
@@ -81,8 +100,9 @@ def random_chain(seed: int, ny: int, nx: int, n_records: int = 1, density: float
     return make_chain(grid, mats, u, v)
 
 
-def brute_force(hmm: CompassHMM, obs: np.ndarray, pi: np.ndarray, end_log: np.ndarray | None,
-                start_record: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def brute_force(
+    hmm: CompassHMM, obs: np.ndarray, pi: np.ndarray, end_log: np.ndarray | None, start_record: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """All paths ``(M, T + 1)`` and their joint log-probabilities ``(M,)``."""
     n, T = hmm.n, obs.size
     paths = np.array(list(itertools.product(range(n), repeat=T + 1)), dtype=np.int64)
@@ -164,8 +184,7 @@ def test_flow_symbols() -> None:
 
 
 @SETTINGS
-@given(seed=st.integers(0, 10_000), kind=st.sampled_from(["move", "flow"]),
-       use_end=st.booleans())
+@given(seed=st.integers(0, 10_000), kind=st.sampled_from(["move", "flow"]), use_end=st.booleans())
 def test_viterbi_equals_brute_force(seed: int, kind: str, use_end: bool) -> None:
     hmm, obs, pi = random_problem(seed, kind)
     rng = np.random.default_rng(seed)
@@ -181,8 +200,7 @@ def test_viterbi_equals_brute_force(seed: int, kind: str, use_end: bool) -> None
 
 
 @SETTINGS
-@given(seed=st.integers(0, 10_000), kind=st.sampled_from(["move", "flow"]),
-       use_end=st.booleans())
+@given(seed=st.integers(0, 10_000), kind=st.sampled_from(["move", "flow"]), use_end=st.booleans())
 def test_forward_backward_equals_brute_force(seed: int, kind: str, use_end: bool) -> None:
     hmm, obs, pi = random_problem(seed, kind)
     rng = np.random.default_rng(seed)
@@ -191,20 +209,19 @@ def test_forward_backward_equals_brute_force(seed: int, kind: str, use_end: bool
     paths, lp = brute_force(hmm, obs, pi / pi.sum(), end, start_record)
     w = np.exp(lp)
     total = w.sum()
-    post = forward_backward(hmm, obs, pi, end_log=end, start_record=start_record,
-                            marginals=True, path=paths[int(np.argmax(lp))])
+    post = forward_backward(
+        hmm, obs, pi, end_log=end, start_record=start_record, marginals=True, path=paths[int(np.argmax(lp))]
+    )
     assert post.log_likelihood == pytest.approx(np.log(total), abs=1e-9)
     assert post.marginals is not None and post.marginals.shape == (obs.size + 1, hmm.n)
     for t in range(obs.size + 1):
         exact = np.bincount(paths[:, t], weights=w, minlength=hmm.n) / total
         np.testing.assert_allclose(post.marginals[t], exact, atol=1e-6)
     np.testing.assert_allclose(post.marginals.sum(axis=1), 1.0, atol=1e-6)
-    np.testing.assert_allclose(post.final, np.bincount(paths[:, -1], weights=w, minlength=hmm.n)
-                               / total, atol=1e-12)
+    np.testing.assert_allclose(post.final, np.bincount(paths[:, -1], weights=w, minlength=hmm.n) / total, atol=1e-12)
     assert post.path_prob is not None
     best = paths[int(np.argmax(lp))]
-    np.testing.assert_allclose(post.path_prob, post.marginals[np.arange(obs.size + 1), best],
-                               atol=1e-6)
+    np.testing.assert_allclose(post.path_prob, post.marginals[np.arange(obs.size + 1), best], atol=1e-6)
 
 
 def test_checkpointed_forward_backward_on_a_longer_log() -> None:
@@ -372,18 +389,17 @@ def test_time_varying_chain_uses_each_record() -> None:
     np.testing.assert_allclose(post.marginals[:, [0, 1, 4, 4]].diagonal(), 1.0)
 
 
-@pytest.mark.parametrize(("threads", "block_steps"), [(1, 1), (1, 5), (2, 1), (2, 3), (3, 8),
-                                                     (7, 4)])
-def test_blocked_schedule_matches_plain_sweeps(wcofs: tuple[Chain, Groups, CompassHMM],
-                                               threads: int, block_steps: int) -> None:
+@pytest.mark.parametrize(("threads", "block_steps"), [(1, 1), (1, 5), (2, 1), (2, 3), (3, 8), (7, 4)])
+def test_blocked_schedule_matches_plain_sweeps(
+    wcofs: tuple[Chain, Groups, CompassHMM], threads: int, block_steps: int
+) -> None:
     """Parts and blocks (trapezoids with overlaps, wavefronts) give the step-by-step result."""
     chain, _, hmm = wcofs
     assert hmm.predecessors(0).halo > 0
     path, obs = simulate(chain, 850, 23, seed=11)
     obs = obs.copy()
     obs[::4] = (obs[::4] + 1) % 9  # some wrong readings
-    pi = start_distribution(chain.grid, float(chain.grid.lon[850]), float(chain.grid.lat[850]),
-                            "neighbourhood", ring=3)
+    pi = start_distribution(chain.grid, float(chain.grid.lon[850]), float(chain.grid.lat[850]), "neighbourhood", ring=3)
     ref = viterbi(hmm, obs, pi, threads=1, block_steps=1)
     got = viterbi(hmm, obs, pi, threads=threads, block_steps=block_steps)
     assert got.log_probability == ref.log_probability
@@ -459,17 +475,29 @@ def test_credible_region_is_the_smallest_set(values: list[float], level: float) 
     assert np.all(g[reg] > 0)
 
 
-@settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 10_000), level=st.floats(0.05, 1.0),
-       shape=st.sampled_from(["exp", "lognormal", "sparse", "peaked"]))
-def test_binned_credible_summary_equals_sorting(seed: int, level: float, shape: str) -> None:
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    level=st.floats(0.05, 1.0),
+    shape=st.sampled_from(["exp", "lognormal", "sparse", "peaked", "flat", "ties", "few"]),
+    n=st.sampled_from([5, 40, 2_000, 30_000]),
+)
+def test_credible_summary_equals_sorting(seed: int, level: float, shape: str, n: int) -> None:
+    """The cut-and-sort summary gives the size of the fully sorted region, always."""
     from driftloc.hmm import credible_summary
 
     rng = np.random.default_rng(seed)
-    n = 30_000
-    g = {"exp": rng.exponential(1.0, n), "lognormal": rng.lognormal(0.0, 6.0, n),
-         "sparse": rng.random(n) * (rng.random(n) < 0.5),
-         "peaked": np.exp(-rng.random(n) * 200.0)}[shape]
+    g = {
+        "exp": rng.exponential(1.0, n),
+        "lognormal": rng.lognormal(0.0, 6.0, n),
+        "sparse": rng.random(n) * (rng.random(n) < 0.5),
+        "peaked": np.exp(-rng.random(n) * 200.0),
+        "flat": np.ones(n),
+        "ties": rng.integers(1, 4, n).astype(float) * (rng.random(n) < 0.7),
+        "few": np.where(rng.random(n) < 0.02, rng.random(n), 1e-30 * rng.random(n)),
+    }[shape]
+    if g.sum() <= 0:
+        g[0] = 1.0
     g = g / g.sum()
     area = rng.uniform(1.0, 20.0, n)
     reg = credible_region(g, level)
@@ -480,8 +508,7 @@ def test_binned_credible_summary_equals_sorting(seed: int, level: float, shape: 
     assert cs[count - 1] >= level * (1 - 1e-9)
     assert count == 1 or cs[count - 2] <= level * (1 + 1e-9)
     assert a == pytest.approx(area[order[:count]].sum(), rel=1e-9)
-    if level <= 0.99:
-        assert count == reg.size
+    assert count == reg.size
 
 
 # ---------------------------------------------------------------------------------------------
@@ -510,11 +537,14 @@ def simulate(chain: Chain, start: int, steps: int, seed: int) -> tuple[np.ndarra
     return path, move_direction(chain.grid, path[:-1], path[1:])
 
 
-def make_log(chain: Chain, path: np.ndarray, obs: np.ndarray, end: bool = True,
-             interval: float | None = None) -> CompassLog:
+def make_log(
+    chain: Chain, path: np.ndarray, obs: np.ndarray, end: bool = True, interval: float | None = None
+) -> CompassLog:
     g = chain.grid
     d: dict[str, Any] = {
-        "log_id": "test-log", "depth_m": 0, "start_time": "2024-10-17T01:00:00Z",
+        "log_id": "test-log",
+        "depth_m": 0,
+        "start_time": "2024-10-17T01:00:00Z",
         "interval_s": chain.dt if interval is None else interval,
         "start": {"lat": float(g.lat[path[0]]), "lon": float(g.lon[path[0]])},
         "compass": [SYMBOLS[o] for o in obs],
@@ -546,14 +576,20 @@ def test_start_distributions(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
 
 
 @pytest.mark.parametrize(("lat", "lon"), [(45.0, -123.3), (30.0, -140.0)])
-def test_start_on_land_or_off_grid_is_rejected(wcofs: tuple[Chain, Groups, CompassHMM],
-                                               lat: float, lon: float) -> None:
+def test_start_on_land_or_off_grid_is_rejected(wcofs: tuple[Chain, Groups, CompassHMM], lat: float, lon: float) -> None:
     chain, _, hmm = wcofs
     with pytest.raises(LogError, match="on land or outside the model grid"):
         start_distribution(chain.grid, lon, lat)
-    log = CompassLog.model_validate({
-        "log_id": "x", "depth_m": 0, "start_time": "2024-10-17T01:00:00Z",
-        "interval_s": chain.dt, "start": {"lat": lat, "lon": lon}, "compass": "N N"})
+    log = CompassLog.model_validate(
+        {
+            "log_id": "x",
+            "depth_m": 0,
+            "start_time": "2024-10-17T01:00:00Z",
+            "interval_s": chain.dt,
+            "start": {"lat": lat, "lon": lon},
+            "compass": "N N",
+        }
+    )
     with pytest.raises(LogError, match="start fix"):
         localize(hmm, log)
 
@@ -594,7 +630,8 @@ def test_localize_track(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
     # the track's log-probability is the joint probability of its cells (with the soft end term)
     end = end_log_weights(chain.grid, log.end.lon, log.end.lat, "soft")  # type: ignore[union-attr]
     assert tr.log_probability == pytest.approx(
-        path_log_probability(hmm, obs, np.eye(chain.n)[900], tr.cells, end_log=end), abs=1e-9)
+        path_log_probability(hmm, obs, np.eye(chain.n)[900], tr.cells, end_log=end), abs=1e-9
+    )
     assert tr.log_likelihood >= tr.log_probability
     # regions and attractor probabilities
     assert tr.regions is not None and len(tr.regions) == T + 1
@@ -651,8 +688,7 @@ def test_hard_end_is_honoured(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
 def test_marginals_sum_to_one_on_the_sample(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
     chain, _, hmm = wcofs
     path, obs = simulate(chain, 800, 40, seed=5)
-    pi = start_distribution(chain.grid, float(chain.grid.lon[800]), float(chain.grid.lat[800]),
-                            "neighbourhood", ring=2)
+    pi = start_distribution(chain.grid, float(chain.grid.lon[800]), float(chain.grid.lat[800]), "neighbourhood", ring=2)
     post = forward_backward(hmm, obs, pi, marginals=True, path=path)
     assert post.marginals is not None
     np.testing.assert_allclose(post.marginals.sum(axis=1), 1.0, atol=1e-5)
@@ -663,8 +699,7 @@ def test_marginals_sum_to_one_on_the_sample(wcofs: tuple[Chain, Groups, CompassH
     assert np.all(summary.path_prob > 0)  # the true path is always possible
 
 
-def test_flow_emission_on_the_sample_equals_hmmlearn(
-        wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+def test_flow_emission_on_the_sample_equals_hmmlearn(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
     chain, _, _ = wcofs
     hmm = CompassHMM(chain, Emission(kind="flow"))
     path, obs = simulate(chain, 800, 15, seed=6)
@@ -709,5 +744,226 @@ def test_localize_time_varying_sample() -> None:
     end = end_log_weights(chain.grid, log.end.lon, log.end.lat, "soft")  # type: ignore[union-attr]
     pi = np.eye(chain.n)[900]
     for track, rec in ((tr, 0), (tr2, 2)):
-        assert track.log_probability == pytest.approx(path_log_probability(
-            hmm, obs, pi, track.cells, end_log=end, start_record=rec), abs=1e-9)
+        assert track.log_probability == pytest.approx(
+            path_log_probability(hmm, obs, pi, track.cells, end_log=end, start_record=rec), abs=1e-9
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# fused passes (localize's single-thread path) against the checkpointed kernels and viterbi()
+# ---------------------------------------------------------------------------------------------
+
+
+def tiny_log(chain: Chain, obs: np.ndarray, start_cell: int = 0, end_cell: int | None = None) -> CompassLog:
+    g = chain.grid
+    d: dict[str, Any] = {
+        "log_id": "tiny",
+        "depth_m": 0,
+        "start_time": "2024-01-01T00:00:00Z",
+        "interval_s": chain.dt,
+        "compass": [SYMBOLS[o] for o in obs],
+        "start": {"lat": float(g.lat[start_cell]), "lon": float(g.lon[start_cell])},
+    }
+    if end_cell is not None:
+        d["end"] = {"lat": float(g.lat[end_cell]), "lon": float(g.lon[end_cell])}
+    return CompassLog.model_validate(d)
+
+
+def assert_same_posterior(a: Any, b: Any) -> None:
+    assert a.log_likelihood == pytest.approx(b.log_likelihood, rel=1e-12, abs=1e-12)
+    np.testing.assert_array_equal(a.credible_cells, b.credible_cells)
+    np.testing.assert_array_equal(a.map_cells, b.map_cells)
+    np.testing.assert_allclose(a.credible_area_km2, b.credible_area_km2, rtol=1e-12)
+    np.testing.assert_allclose(a.map_prob, b.map_prob, rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(a.final, b.final, rtol=1e-12, atol=1e-300)
+    if a.path_prob is not None or b.path_prob is not None:
+        np.testing.assert_allclose(a.path_prob, b.path_prob, rtol=1e-12, atol=1e-300)
+    if a.marginals is not None:
+        np.testing.assert_allclose(a.marginals, b.marginals, rtol=1e-6, atol=1e-30)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), kind=st.sampled_from(["move", "flow"]), use_end=st.booleans(), ties=st.booleans())
+def test_fused_localize_equals_viterbi_and_checkpointed(seed: int, kind: str, use_end: bool, ties: bool) -> None:
+    """localize's fused path: the Viterbi path of viterbi() bit for bit (the restricted
+    recursion is exact), the posterior of the checkpointed kernels, on random chains; with
+    ``ties`` every path of the same transitions is equally likely (uniform readings and rows)."""
+    rng = np.random.default_rng(seed)
+    ny, nx = [(1, 3), (2, 2), (2, 3), (3, 3), (3, 4)][seed % 5]
+    chain = random_chain(seed, ny, nx, n_records=1 + seed % 3, density=float(rng.uniform(0.2, 0.9)))
+    if ties:
+        mats = [np.where(P.toarray() > 0, 1.0, 0.0) for P in chain.P]
+        chain = make_chain(chain.grid, [m / m.sum(axis=1, keepdims=True) for m in mats], chain.u, chain.v)
+        emission = Emission(kind=kind, q=1 / 9, p_idle=1 / 9, floor=1 / 9, q_idle=1 / 9)
+    else:
+        emission = Emission(kind=kind, q=float(rng.uniform(0.3, 0.95)))
+    hmm = CompassHMM(chain, emission)
+    T = int(rng.integers(1, 30))
+    obs = rng.integers(0, 9, T).astype(np.int8)
+    pi = rng.random(chain.n) * (rng.random(chain.n) < 0.6)
+    pi[rng.integers(0, chain.n)] += 0.1
+    end = -rng.exponential(2.0, chain.n) if use_end else None
+    if use_end and rng.random() < 0.3:
+        end[rng.random(chain.n) < 0.5] = -np.inf
+    rec = int(rng.integers(0, len(chain.P)))
+    log = tiny_log(chain, obs)
+    kw: dict[str, Any] = dict(start=pi, start_record=rec)
+    try:
+        ref = viterbi(hmm, obs, pi, end_log=end, start_record=rec)
+    except ImpossibleLogError as exc:
+        with pytest.raises(ImpossibleLogError) as info:
+            _localize_with_end(hmm, log, end, kw, "fused")
+        assert info.value.step == exc.step and str(info.value) == str(exc)
+        return
+    fused = _localize_with_end(hmm, log, end, kw, "fused")
+    plain = _localize_with_end(hmm, log, end, kw, "checkpointed")
+    np.testing.assert_array_equal(fused.cells, ref.path)
+    assert fused.log_probability == ref.log_probability
+    np.testing.assert_array_equal(plain.cells, ref.path)
+    np.testing.assert_array_equal(fused.credible_cells, plain.credible_cells)
+    np.testing.assert_allclose(fused.posterior, plain.posterior, rtol=1e-12, atol=1e-300)
+    assert fused.log_likelihood == pytest.approx(plain.log_likelihood, rel=1e-12, abs=1e-12)
+    a = forward_backward(hmm, obs, pi, end_log=end, start_record=rec, path=ref.path, marginals=True, method="fused")
+    b = forward_backward(
+        hmm, obs, pi, end_log=end, start_record=rec, path=ref.path, marginals=True, method="checkpointed"
+    )
+    assert_same_posterior(a, b)
+
+
+def _localize_with_end(
+    hmm: CompassHMM, log: CompassLog, end: np.ndarray | None, kw: dict[str, Any], method: str
+) -> Any:
+    """localize() with an arbitrary end log-weight vector (patched in for the end fix)."""
+    import driftloc.hmm as H
+
+    if end is None:
+        return localize(hmm, log, method=method, **kw)
+    real = H.end_log_weights
+    try:
+        H.end_log_weights = lambda *a, **k: end  # type: ignore[assignment]
+        with_end = log.model_copy(update={"end": log.start})
+        return localize(hmm, with_end, method=method, **kw)
+    finally:
+        H.end_log_weights = real
+
+
+def test_fused_localize_on_the_sample(wcofs: tuple[Chain, Groups, CompassHMM], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Starts, end fixes, wrong readings and log lengths on the real model: the fused track is
+    the checkpointed one (cells, log-probability, credible sizes exactly, floats to 1e-12), and
+    the restricted Viterbi did run restricted."""
+    import driftloc.hmm as H
+
+    chain, groups, hmm = wcofs
+    thetas: list[float] = []
+    real = H._viterbi_within
+
+    def spy(*args: Any) -> int:
+        thetas.append(float(args[7]))
+        return int(real(*args))
+
+    monkeypatch.setattr(H, "_viterbi_within", spy)
+    rng = np.random.default_rng(21)
+    for k in range(12):
+        start = int(rng.integers(chain.n))
+        path, obs = simulate(chain, start, [1, 3, 40, 100][k % 4], seed=100 + k)
+        obs = obs.copy()
+        if k % 3 == 1:
+            obs[rng.random(obs.size) < 0.15] = rng.integers(0, 9)
+        log = make_log(chain, path, obs, end=k % 2 == 0)
+        kw: dict[str, Any] = [
+            {},
+            {"start": "neighbourhood", "ring": 2},
+            {"start": "uniform"},
+            {"end": "hard", "end_radius_km": 12.0},
+        ][k % 4]
+        try:
+            plain = localize(hmm, log, groups=groups, method="checkpointed", **kw)
+        except ImpossibleLogError as exc:
+            with pytest.raises(ImpossibleLogError) as info:
+                localize(hmm, log, groups=groups, method="fused", **kw)
+            assert info.value.step == exc.step
+            continue
+        fused = localize(hmm, log, groups=groups, **kw)  # auto: fused on this model
+        np.testing.assert_array_equal(fused.cells, plain.cells)
+        assert fused.log_probability == plain.log_probability
+        np.testing.assert_array_equal(fused.credible_cells, plain.credible_cells)
+        np.testing.assert_allclose(fused.credible_area_km2, plain.credible_area_km2, rtol=1e-12)
+        np.testing.assert_allclose(fused.posterior, plain.posterior, rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(fused.absorption, plain.absorption, rtol=1e-10, atol=1e-15)
+        assert fused.log_likelihood == pytest.approx(plain.log_likelihood, rel=1e-12)
+        assert fused.regions == plain.regions
+    assert any(t > 0 for t in thetas)
+
+
+def test_fused_impossible_logs_raise_like_viterbi() -> None:
+    hmm = CompassHMM(eastward_line(), PERFECT)
+    chain = hmm.chain
+    for obs, step in (([2, 2, 6, 2], 2), ([2, 8], 1), ([6], 0)):
+        o = np.array(obs, dtype=np.int8)
+        with pytest.raises(ImpossibleLogError) as ref:
+            viterbi(hmm, o, np.eye(6)[0])
+        with pytest.raises(ImpossibleLogError) as got:
+            localize(hmm, tiny_log(chain, o), end="ignore")
+        assert got.value.step == ref.value.step == step and str(got.value) == str(ref.value)
+    # the end fix: cell 5 is three steps away
+    with pytest.raises(ImpossibleLogError, match="end fix") as info:
+        localize(hmm, tiny_log(chain, np.array([2, 2], dtype=np.int8), end_cell=5), end="hard", end_radius_km=0.1)
+    assert info.value.step == 1
+
+
+def test_fused_workspaces_across_shapes_and_threads(wcofs: tuple[Chain, Groups, CompassHMM]) -> None:
+    """Per-thread buffers are reused across calls of different lengths and models and by
+    several threads at once (the kernels release the GIL): every track equals the one computed
+    alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    chain, groups, hmm = wcofs
+    small = CompassHMM(random_chain(3, 2, 3))
+    jobs = []
+    for k in range(16):
+        path, obs = simulate(
+            chain, int(np.random.default_rng(k).integers(chain.n)), [5, 60, 100, 60][k % 4], seed=200 + k
+        )
+        jobs.append(make_log(chain, path, obs, end=k % 2 == 1))
+    ref = [localize(hmm, log, groups=groups, method="checkpointed") for log in jobs]
+    tiny_obs = np.array([2, 0, 4, 6, 8], dtype=np.int8)
+    tiny_ref = localize(small, tiny_log(small.chain, tiny_obs), end="ignore", method="checkpointed")
+
+    def run(k: int) -> Any:
+        if k % 5 == 4:  # another model and length in between
+            tr = localize(small, tiny_log(small.chain, tiny_obs), end="ignore")
+            np.testing.assert_array_equal(tr.cells, tiny_ref.cells)
+        return localize(hmm, jobs[k % len(jobs)], groups=groups)
+
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(run, range(48)))
+    for k, tr in enumerate(got):
+        r = ref[k % len(jobs)]
+        np.testing.assert_array_equal(tr.cells, r.cells)
+        np.testing.assert_array_equal(tr.credible_cells, r.credible_cells)
+        np.testing.assert_allclose(tr.posterior, r.posterior, rtol=1e-12, atol=1e-300)
+
+
+def test_fused_limit_and_weight_tables_fall_back(
+    wcofs: tuple[Chain, Groups, CompassHMM], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Above FUSED_MAX_ENTRIES "auto" takes the checkpointed kernels; without weight tables
+    the fused kernels form the products themselves: the same answers either way."""
+    import driftloc.hmm as H
+
+    chain, _, hmm = wcofs
+    path, obs = simulate(chain, 700, 30, seed=31)
+    pi = start_distribution(chain.grid, float(chain.grid.lon[700]), float(chain.grid.lat[700]), "neighbourhood", ring=1)
+    ref = forward_backward(hmm, obs, pi, path=path, marginals=True, method="fused")
+    monkeypatch.setattr(H, "FUSED_MAX_ENTRIES", 10)
+    assert_same_posterior(forward_backward(hmm, obs, pi, path=path, marginals=True), ref)
+    monkeypatch.setattr(H, "WEIGHT_TABLE_MAX_BYTES", 0)
+    bare = CompassHMM(chain)
+    assert bare.successors(0).w.shape[1] == 0
+    assert_same_posterior(forward_backward(bare, obs, pi, path=path, marginals=True, method="fused"), ref)
+    log = make_log(chain, path, obs)
+    np.testing.assert_array_equal(
+        localize(bare, log, method="fused").cells, localize(hmm, log, method="checkpointed").cells
+    )
+    with pytest.raises(ValueError, match="method"):
+        forward_backward(hmm, obs, pi, method="fast")
