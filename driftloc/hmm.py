@@ -811,27 +811,23 @@ _EPS = float(np.finfo(np.float64).eps)
 
 
 @numba.njit(cache=True, nogil=True)
-def _credible_top(row, lo, hi, level, area, cut, total):  # pragma: no cover - jit
+def _credible_top(row, lo, hi, level, area, cut, total, top, pos):  # pragma: no cover - jit
     """The credible region of ``row[lo:hi]`` from its positive values ``>= cut`` only (every
     positive value for ``cut = 0``): those are sorted by decreasing value (stable: lowest cell
     first among ties) and summed in that order from the largest, which is exactly the start of
     :func:`credible_region`'s cumulative sum. The threshold is ``level`` times the sorted sum
-    for ``cut = 0`` (as :func:`credible_region`), times ``total`` otherwise. Returns ``(count,
-    area, margin above, margin below)``: the cumulative sums at and before the crossing minus /
-    from the threshold; ``count = -1`` when the values taken do not reach it."""
+    for ``cut = 0`` (as :func:`credible_region`), times ``total`` otherwise. ``top``/``pos``
+    ``(N,)`` scratch. Returns ``(count, area, margin above, margin below)``: the cumulative
+    sums at and before the crossing minus / from the threshold; ``count = -1`` when the values
+    taken do not reach it."""
     q = 0
     for k in range(lo, hi):
-        if row[k] > 0.0 and row[k] >= cut:
+        v = row[k]
+        if v > 0.0 and v >= cut:
+            top[q] = v
+            pos[q] = k
             q += 1
-    top = np.empty(q, dtype=np.float64)
-    pos = np.empty(q, dtype=np.int64)
-    r = 0
-    for k in range(lo, hi):
-        if row[k] > 0.0 and row[k] >= cut:
-            top[r] = row[k]
-            pos[r] = k
-            r += 1
-    order = np.argsort(-top, kind="mergesort")
+    order = np.argsort(-top[:q], kind="mergesort")
     if cut <= 0.0:
         total = 0.0
         for r in range(q):
@@ -857,7 +853,7 @@ def _credible_top(row, lo, hi, level, area, cut, total):  # pragma: no cover - j
 
 
 @numba.njit(cache=True, nogil=True)
-def _credible_count(row, lo, hi, level, area, total, vmax, m):  # pragma: no cover - jit
+def _credible_count(row, lo, hi, level, area, total, vmax, m, top, pos):  # pragma: no cover - jit
     """Size and area of the smallest set of cells holding ``level`` of the mass of
     ``row[lo:hi]`` (``m`` positive values summing to ``total`` in cell order, the largest
     ``vmax``; zeros elsewhere) without sorting the whole support: the same answer as
@@ -886,25 +882,28 @@ def _credible_count(row, lo, hi, level, area, total, vmax, m):  # pragma: no cov
                 v = row[k]
                 s += v if v >= cut else 0.0
             if s >= thr + 2.0 * tol:
-                count, a, above, below = _credible_top(row, lo, hi, level, area, cut, total)
+                count, a, above, below = _credible_top(row, lo, hi, level, area, cut, total, top, pos)
                 if count > 0 and above > tol and below > tol:
                     return count, a
                 break
-    count, a, _, _ = _credible_top(row, lo, hi, level, area, 0.0, 0.0)
+    count, a, _, _ = _credible_top(row, lo, hi, level, area, 0.0, 0.0, top, pos)
     return count, a
 
 
 @numba.njit(cache=True, nogil=True)
-def _summarise(t, row, lo, hi, area, level, map_cells, map_prob, cred_n, cred_area):  # pragma: no cover - jit
-    """Per-step summaries of one normalised marginal ``row`` (zero outside ``[lo, hi)``): MAP
-    cell (lowest id among ties, as ``np.argmax``), its probability, the credible region's
-    size and area."""
+def _summarise(
+    t, row, lo, hi, scale, area, level, map_cells, map_prob, cred_n, cred_area, top, pos
+):  # pragma: no cover - jit
+    """Divide ``row[lo:hi]`` by ``scale`` (the marginal's sum; 1 for a normalised one; zero
+    outside the window) and store its per-step summaries: MAP cell (lowest id among ties, as
+    ``np.argmax``), its probability, the credible region's size and area."""
     total = 0.0
     best = -1.0
     arg = 0
     m = 0
     for k in range(lo, hi):
-        v = row[k]
+        v = row[k] / scale
+        row[k] = v
         total += v
         m += 1 if v > 0.0 else 0
         if v > best:
@@ -915,7 +914,7 @@ def _summarise(t, row, lo, hi, area, level, map_cells, map_prob, cred_n, cred_ar
         best = 0.0
     map_cells[t] = arg
     map_prob[t] = best
-    cnt, a = _credible_count(row, lo, hi, level, area, total, best, m)
+    cnt, a = _credible_count(row, lo, hi, level, area, total, best, m, top, pos)
     cred_n[t] = cnt
     cred_area[t] = a
 
@@ -923,8 +922,11 @@ def _summarise(t, row, lo, hi, area, level, map_cells, map_prob, cred_n, cred_ar
 @numba.njit(cache=True, nogil=True)
 def _summarise_rows(gam, t0, area, level, map_cells, map_prob, cred_n, cred_area):  # pragma: no cover - jit
     """:func:`_summarise` of each row of ``gam`` (normalised marginals of steps t0, t0 + 1, ...)."""
+    n = gam.shape[1]
+    top = np.empty(n, dtype=np.float64)
+    pos = np.empty(n, dtype=np.int64)
     for r in range(gam.shape[0]):
-        _summarise(t0 + r, gam[r], 0, gam.shape[1], area, level, map_cells, map_prob, cred_n, cred_area)
+        _summarise(t0 + r, gam[r], 0, n, 1.0, area, level, map_cells, map_prob, cred_n, cred_area, top, pos)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -943,6 +945,8 @@ def _backward_summaries(
     number (overflow), True otherwise."""
     T = obs.size
     tables = w.shape[1] > 0
+    top = np.empty(alphas.shape[1], dtype=np.float64)
+    pos = np.empty(alphas.shape[1], dtype=np.int64)
     ok = True
     for t in range(T, -1, -1):
         a = alphas[t]
@@ -981,9 +985,7 @@ def _backward_summaries(
         if not (s > 0.0 and s < np.inf):
             ok = False
             s = 1.0
-        for i in range(lo, hi):
-            a[i] = a[i] / s
-        _summarise(t, a, lo, hi, area, level, map_cells, map_prob, cred_n, cred_area)
+        _summarise(t, a, lo, hi, s, area, level, map_cells, map_prob, cred_n, cred_area, top, pos)
     return ok
 
 
@@ -1291,7 +1293,7 @@ def credible_summary(marginal: ArrayLike, level: float, area_km2: NDArray[np.flo
     _check_level(level)
     area = np.ascontiguousarray(area_km2, dtype=np.float64)
     out = (np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64), np.zeros(1))
-    _summarise(0, np.where(g > 0, g, 0.0), 0, g.size, area, float(level), *out)
+    _summarise_rows(np.where(g > 0, g, 0.0)[None, :], 0, area, float(level), *out)
     return int(out[2][0]), float(out[3][0])
 
 
