@@ -1,0 +1,213 @@
+"""Benchmark of :func:`driftloc.hmm.localize` on the shipped sample's model: what one upload of
+the fleet service costs.
+
+Usage::
+
+    python bench/localize.py                 # 200 calls per case, T = 100
+    python bench/localize.py --quick         # 50 calls per case
+    python bench/localize.py --against HEAD~3  # also the implementation of a git revision
+
+The model is the sample's first record (``driftloc/data/WCOFS_subset.nc``, dt = 12 h, 1,764 water
+cells) with a :class:`~driftloc.hmm.CompassHMM` built once and reused, as the service does; the
+logs are ``driftloc.simulate.simulate_chain`` drifters of ``--steps`` readings from random cells,
+with the attractor groups (region labels, absorption) as in the service. Cases, each measured
+over the same logs after a warm-up:
+
+* ``localize``: the default (``method="auto"``: the fused single-thread passes on this model);
+* ``checkpointed``: ``method="checkpointed"`` (blocked Viterbi, then checkpointed
+  forward-backward: the path large models take);
+* ``viterbi``: :func:`~driftloc.hmm.viterbi` alone (start distribution included), the floor
+  the old implementation started from;
+* ``against``: with ``--against REV``, ``localize`` of ``driftloc/hmm.py`` at that revision
+  (loaded from git into a scratch module, same model and logs).
+
+Each call is timed in wall-clock and in CPU time of the calling thread (the kernels run on it);
+the machine is shared, so the load average before and after is reported and CPU time is the
+steadier figure. ``threads``: the same calls spread over 1 and 2 threads of one process (the
+kernels release the GIL), as calls per second.
+
+Prints a table, then as its LAST line one JSON object: ``localize_ms`` (median wall ms of the
+default), ``localize_cpu_ms``, the other cases' medians, ``ratio_vs_checkpointed`` and
+``ratio_vs_viterbi`` (their median / ``localize_ms``), ``ratio_vs_against`` with ``--against``,
+and ``threads``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from driftloc.analysis import Groups, analyze
+from driftloc.cellmap import build_chain
+from driftloc.hmm import CompassHMM, localize, start_distribution, viterbi
+from driftloc.log import CompassLog
+from driftloc.roms import read_layer
+from driftloc.simulate import simulate_chain
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLE = ROOT / "driftloc" / "data" / "WCOFS_subset.nc"
+
+
+def sample_model() -> tuple[Any, Groups, CompassHMM]:
+    layer = read_layer(str(SAMPLE)).select_record(0)
+    chain = build_chain(layer, dt=43200.0)
+    return chain, analyze(chain.P[0]), CompassHMM(chain)
+
+
+def make_logs(chain: Any, n: int, steps: int, seed: int) -> list[CompassLog]:
+    rng = np.random.default_rng(seed)
+    return [simulate_chain(chain, int(rng.integers(chain.n)), steps, rng).to_log(f"bench-{i}") for i in range(n)]
+
+
+def timed(fn: Callable[[CompassLog], Any], logs: list[CompassLog], calls: int) -> dict[str, float]:
+    """Median, p90 wall ms and median thread-CPU ms of ``calls`` calls cycling over ``logs``."""
+    wall, cpu = [], []
+    for k in range(calls):
+        log = logs[k % len(logs)]
+        c0, w0 = time.thread_time(), time.perf_counter()
+        fn(log)
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.thread_time() - c0)
+    w = 1000.0 * np.array(wall)
+    return {
+        "median_ms": float(np.median(w)),
+        "p90_ms": float(np.percentile(w, 90)),
+        "cpu_ms": float(1000.0 * np.median(cpu)),
+    }
+
+
+def threaded(fn: Callable[[CompassLog], Any], logs: list[CompassLog], calls: int, workers: int) -> float:
+    """Calls per second with ``workers`` threads sharing the model."""
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(fn, logs[:workers]))  # warm each thread's buffers
+        t0 = time.perf_counter()
+        list(pool.map(fn, (logs[k % len(logs)] for k in range(calls))))
+        return calls / (time.perf_counter() - t0)
+
+
+def load_revision(rev: str) -> Any:
+    """``driftloc/hmm.py`` at git revision ``rev`` as a scratch module (its imports resolve to
+    the installed package's other modules)."""
+    src = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{rev}:driftloc/hmm.py"], check=True, capture_output=True, text=True
+    ).stdout
+    path = Path(tempfile.mkdtemp(prefix="bench-hmm-")) / "hmm_against.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("hmm_against", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["hmm_against"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="50 calls per case instead of 200")
+    ap.add_argument("--calls", type=int, default=None, help="calls per case (default 200)")
+    ap.add_argument("--steps", type=int, default=100, help="readings per log (default 100)")
+    ap.add_argument("--logs", type=int, default=50, help="distinct logs cycled over (default 50)")
+    ap.add_argument(
+        "--against", metavar="REV", default=None, help="also time localize() of driftloc/hmm.py at this git revision"
+    )
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    calls = args.calls or (50 if args.quick else 200)
+    load_before = os.getloadavg()
+
+    chain, groups, hmm = sample_model()
+    logs = make_logs(chain, args.logs, args.steps, args.seed)
+    grid = chain.grid
+
+    def run_default(log: CompassLog) -> Any:
+        return localize(hmm, log, groups=groups)
+
+    def run_checkpointed(log: CompassLog) -> Any:
+        return localize(hmm, log, groups=groups, method="checkpointed")
+
+    def run_viterbi(log: CompassLog) -> Any:
+        pi = start_distribution(grid, log.start.lon, log.start.lat)
+        return viterbi(hmm, log.observations, pi)
+
+    cases: dict[str, Callable[[CompassLog], Any]] = {
+        "localize": run_default,
+        "checkpointed": run_checkpointed,
+        "viterbi": run_viterbi,
+    }
+    if args.against:
+        old = load_revision(args.against)
+        old_hmm = old.CompassHMM(chain)
+        cases["against"] = lambda log: old.localize(old_hmm, log, groups=groups)
+
+    for fn in cases.values():  # compile / load the kernels, build the structures
+        for log in logs[:3]:
+            fn(log)
+    # the default and the checkpointed path agree (cells, sizes exactly; floats to rounding)
+    for log in logs[:10]:
+        a, b = run_default(log), run_checkpointed(log)
+        assert np.array_equal(a.cells, b.cells) and a.log_probability == b.log_probability
+        assert np.array_equal(a.credible_cells, b.credible_cells)
+        assert np.allclose(a.posterior, b.posterior, rtol=1e-12, atol=0.0)
+
+    results = {name: timed(fn, logs, calls) for name, fn in cases.items()}
+    rate1 = threaded(run_default, logs, calls, 1)
+    rate2 = threaded(run_default, logs, calls, 2)
+    load_after = os.getloadavg()
+
+    print(
+        f"localize on the sample model: N = {chain.n:,} cells, T = {args.steps}, {calls} calls per case, "
+        f"{len(logs)} distinct logs"
+    )
+    print(f"{'case':<14}{'median ms':>12}{'p90 ms':>10}{'CPU ms':>10}{'x default':>11}")
+    base = results["localize"]["median_ms"]
+    for name, r in results.items():
+        print(
+            f"{name:<14}{r['median_ms']:>12.3f}{r['p90_ms']:>10.3f}{r['cpu_ms']:>10.3f}{r['median_ms'] / base:>11.2f}"
+        )
+    print(
+        f"threads (default): {rate1:.0f} calls/s on 1, {rate2:.0f} calls/s on 2 "
+        f"(x{rate2 / rate1:.2f}); {os.cpu_count()} CPUs"
+    )
+    print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f}")
+
+    out: dict[str, Any] = {
+        "localize_ms": round(base, 3),
+        "localize_cpu_ms": round(results["localize"]["cpu_ms"], 3),
+        "localize_p90_ms": round(results["localize"]["p90_ms"], 3),
+        "checkpointed_ms": round(results["checkpointed"]["median_ms"], 3),
+        "viterbi_ms": round(results["viterbi"]["median_ms"], 3),
+        "ratio_vs_checkpointed": round(results["checkpointed"]["median_ms"] / base, 2),
+        "ratio_vs_viterbi": round(results["viterbi"]["median_ms"] / base, 2),
+        "cells": int(chain.n),
+        "steps": args.steps,
+        "calls": calls,
+        "threads": {
+            "calls_per_s_1": round(rate1, 1),
+            "calls_per_s_2": round(rate2, 1),
+            "speedup": round(rate2 / rate1, 2),
+        },
+        "load_avg": [round(load_before[0], 2), round(load_after[0], 2)],
+    }
+    if args.against:
+        out["against"] = args.against
+        out["against_ms"] = round(results["against"]["median_ms"], 3)
+        out["against_cpu_ms"] = round(results["against"]["cpu_ms"], 3)
+        out["ratio_vs_against"] = round(results["against"]["median_ms"] / base, 2)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
