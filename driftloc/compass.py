@@ -15,6 +15,7 @@ east and ``dy`` north (the local plane of :class:`driftloc.geo.LocalProjection`)
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable
 
 import numpy as np
@@ -28,8 +29,13 @@ N_SECTORS = 8
 N_SYMBOLS = 9
 IDLE = 8
 SYMBOL_INDEX: dict[str, int] = {s: i for i, s in enumerate(SYMBOLS)}
-#: case-insensitive lookup used by the parser
+#: case-insensitive lookup used by the parser (ASCII letters only)
 _LOOKUP: dict[str, int] = {s.upper(): i for i, s in enumerate(SYMBOLS)}
+#: the blanks that may surround and separate readings: ASCII whitespace only, the same set as
+#: the ``[\t\n\v\f\r ]`` of the log's JSON schema (``str.split()`` would also split on
+#: Unicode spaces, which a schema pattern's ``\s`` does not agree on across regex dialects)
+BLANKS = " \t\n\r\f\v"
+_BLANK_RUN = re.compile(f"[{re.escape(BLANKS)}]+")
 _SECTOR_WIDTH = np.pi / 4.0
 
 
@@ -78,42 +84,51 @@ def move_direction(grid: CellGrid, src: ArrayLike, dst: ArrayLike) -> NDArray[np
     d = np.asarray(dst, dtype=np.int64)
     for name, ids in (("source", s), ("destination", d)):
         if ids.size and (ids.min() < 0 or ids.max() >= grid.n):
-            raise IndexError(
-                f"{name} cell ids must be in [0, {grid.n}), got range [{ids.min()}, {ids.max()}]"
-            )
+            raise IndexError(f"{name} cell ids must be in [0, {grid.n}), got range [{ids.min()}, {ids.max()}]")
     out = sector(grid.x[d] - grid.x[s], grid.y[d] - grid.y[s])
     return np.where(s == d, np.int8(IDLE), out).astype(np.int8)
 
 
+def _key(symbol: object) -> str | None:
+    """Lookup key of a reading: blanks (:data:`BLANKS`) stripped, ASCII upper case; ``None`` for
+    anything else (non-strings, non-ASCII text: ``"ıdle".upper()`` is ``"IDLE"``)."""
+    if not isinstance(symbol, str):
+        return None
+    key = symbol.strip(BLANKS)
+    return key.upper() if key.isascii() else None
+
+
+def split_readings(text: str) -> list[str]:
+    """The readings of one string: its pieces between runs of :data:`BLANKS`."""
+    return [piece for piece in _BLANK_RUN.split(text) if piece]
+
+
 def symbol_index(symbol: str) -> int:
-    """Index 0..8 of one symbol (case-insensitive, surrounding blanks ignored)."""
+    """Index 0..8 of one symbol (ASCII, case-insensitive, surrounding blanks ignored)."""
     if not isinstance(symbol, str):
         raise LogError(f"compass symbol must be a string, got {type(symbol).__name__} {symbol!r}")
-    try:
-        return _LOOKUP[symbol.strip().upper()]
-    except KeyError:
-        raise LogError(
-            f"unknown compass symbol {symbol!r}; expected one of {', '.join(SYMBOLS)}"
-        ) from None
+    code = _LOOKUP.get(_key(symbol) or "")
+    if code is None:
+        raise LogError(f"unknown compass symbol {symbol!r}; expected one of {', '.join(SYMBOLS)}")
+    return code
 
 
 def parse_compass(readings: str | Iterable[str]) -> NDArray[np.int8]:
     """Parse a compass sequence into ``(T,)`` int8 symbol indices.
 
-    ``readings`` is a list (any iterable) of symbols or one whitespace-separated string such as
-    ``"NE NE E idle SE"``. Symbols are case-insensitive. Raises :class:`~driftloc.errors.LogError`
-    naming the 0-based index of the first unknown symbol. An empty sequence parses to an empty
-    array (callers decide whether that is allowed).
+    ``readings`` is a list (any iterable) of symbols or one string of them separated by blanks,
+    such as ``"NE NE E idle SE"``. Symbols are ASCII and case-insensitive; blanks are ASCII
+    whitespace (:data:`BLANKS`), allowed around each symbol of a list. Raises
+    :class:`~driftloc.errors.LogError` naming the 0-based index of the first unknown symbol.
+    An empty sequence parses to an empty array (callers decide whether that is allowed).
     """
-    items = readings.split() if isinstance(readings, str) else list(readings)
+    items = split_readings(readings) if isinstance(readings, str) else list(readings)
     out = np.empty(len(items), dtype=np.int8)
     for i, sym in enumerate(items):
-        key = sym.strip().upper() if isinstance(sym, str) else None
+        key = _key(sym)
         code = _LOOKUP.get(key) if key is not None else None
         if code is None:
-            raise LogError(
-                f"compass[{i}]: unknown symbol {sym!r}; expected one of {', '.join(SYMBOLS)}"
-            )
+            raise LogError(f"compass[{i}]: unknown symbol {sym!r}; expected one of {', '.join(SYMBOLS)}")
         out[i] = code
     return out
 

@@ -14,18 +14,24 @@ the GPS fix at the first, the optional ``end`` the fix at the last.
 Validation (pydantic v2) rejects, with a message naming the field: unknown symbols (with their
 index), an empty or too long compass (more than :data:`MAX_STEPS` readings, or the ``max_steps``
 given in the validation context), latitudes/longitudes out of range, NaN or infinite numbers, a
-non-positive interval, a negative depth, unknown fields, and a ``log_id`` that is empty, longer
-than 128 characters or not made of ``A-Z a-z 0-9 . _ -`` (starting with a letter or digit). A
-``start_time`` without a time zone is taken as UTC; all times are converted to UTC. The compass
-may also be one whitespace-separated string (``"NE NE E idle SE"``); symbols are
-case-insensitive and stored in canonical spelling.
+non-positive interval, a negative depth, unknown fields, a ``log_id`` that is empty, longer
+than 128 characters or not made of ``A-Z a-z 0-9 . _ -`` (starting with a letter or digit), a
+``start_time`` that is not an ISO 8601 date-time (numbers and numeric strings, which pydantic
+would read as Unix times, are refused) and a log whose last position
+(``start_time + T * interval_s``) would fall after the year 9999. A ``start_time`` without a time
+zone is taken as UTC; all times are converted to UTC. The compass may also be one string of
+readings separated by blanks (``"NE NE E idle SE"``); symbols are ASCII and case-insensitive,
+blanks are ASCII whitespace (also allowed around each symbol of a list), and symbols are stored
+in canonical spelling. :func:`compass_json_schema` states exactly this rule for the JSON schema.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
-from datetime import UTC, datetime
+import re
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -37,16 +43,49 @@ from pydantic import (
     Field,
     ValidationError,
     ValidationInfo,
+    WithJsonSchema,
     field_validator,
+    model_validator,
 )
 
-from driftloc.compass import SYMBOLS, parse_compass
+from driftloc.compass import SYMBOLS, parse_compass, split_readings
 from driftloc.errors import LogError
 
 #: default maximum number of compass readings in one log (callers may pass another limit)
 MAX_STEPS = 100_000
 LOG_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]*$"
 LOG_ID_MAX_LENGTH = 128
+#: a ``start_time`` string must start with an ISO 8601 calendar date
+_ISO_DATE = re.compile(r"^\d{4}-\d{2}-\d{2}")
+#: the blanks of :data:`driftloc.compass.BLANKS` as a JSON-schema (ECMA-262) character class
+_BLANK_CLASS = r"[\t\n\v\f\r ]"
+
+
+COMPASS_DESCRIPTION = (
+    "direction of the move during each interval, one of "
+    + ", ".join(SYMBOLS)
+    + " (any case): a list, or one string of them separated by blanks (ASCII whitespace)"
+)
+
+
+def _any_case(word: str) -> str:
+    return "".join(f"[{c.upper()}{c.lower()}]" if c.isalpha() else re.escape(c) for c in word)
+
+
+def compass_json_schema() -> dict[str, Any]:
+    """JSON schema of what the ``compass`` field accepts: a non-empty array of symbols (any
+    case, blanks around each allowed) or one string of symbols separated by blanks, with
+    ASCII whitespace as blanks (what :func:`driftloc.compass.parse_compass` does)."""
+    symbol = "(?:" + "|".join(_any_case(s) for s in sorted(SYMBOLS, key=len, reverse=True)) + ")"
+    b = _BLANK_CLASS
+    return {
+        "description": COMPASS_DESCRIPTION,
+        "title": "Compass",
+        "anyOf": [
+            {"type": "array", "minItems": 1, "items": {"type": "string", "pattern": rf"^{b}*{symbol}{b}*$"}},
+            {"type": "string", "pattern": rf"^{b}*{symbol}(?:{b}+{symbol})*{b}*$"},
+        ],
+    }
 
 
 class GeoPoint(BaseModel):
@@ -75,19 +114,45 @@ class CompassLog(BaseModel):
 
     log_id: Annotated[
         str,
-        Field(min_length=1, max_length=LOG_ID_MAX_LENGTH, pattern=LOG_ID_PATTERN,
-              description="log identifier: letters, digits, '.', '_' and '-'"),
+        Field(
+            min_length=1,
+            max_length=LOG_ID_MAX_LENGTH,
+            pattern=LOG_ID_PATTERN,
+            description="log identifier: letters, digits, '.', '_' and '-'",
+        ),
     ]
     depth_m: Annotated[float, Field(ge=0.0, description="drift depth in metres, positive down")]
-    start_time: Annotated[datetime, Field(description="time of the start fix; naive means UTC")]
+    start_time: Annotated[
+        datetime, Field(description="time of the start fix, ISO 8601 (not a Unix time); naive means UTC")
+    ]
     interval_s: Annotated[float, Field(gt=0.0, description="seconds between compass readings")]
     start: GeoPoint
     end: GeoPoint | None = None
     compass: Annotated[
         tuple[str, ...],
-        Field(description="direction of the move during each interval: one of "
-              + ", ".join(SYMBOLS)),
+        Field(description=COMPASS_DESCRIPTION),
+        WithJsonSchema(compass_json_schema(), mode="validation"),
     ]
+
+    @field_validator("start_time", mode="before")
+    @classmethod
+    def _iso_only(cls, value: Any) -> Any:
+        """ISO 8601 text or a datetime: pydantic alone would read ``1309672800`` (or the string
+        ``"1309672800"``) as a Unix time."""
+        if isinstance(value, datetime):
+            return value
+        if isinstance(value, str) and _ISO_DATE.match(value):
+            return value
+        unix = isinstance(value, int | float) and not isinstance(value, bool)
+        if isinstance(value, str):
+            try:
+                unix = math.isfinite(float(value))
+            except ValueError:
+                pass
+        raise ValueError(
+            f"must be an ISO 8601 date-time such as 2011-07-03T06:00:00Z, not {value!r}"
+            + (" (Unix times are not accepted)" if unix else "")
+        )
 
     @field_validator("start_time")
     @classmethod
@@ -100,13 +165,12 @@ class CompassLog(BaseModel):
     @classmethod
     def _parse_compass(cls, value: Any, info: ValidationInfo) -> tuple[str, ...]:
         if isinstance(value, str):
-            items: list[Any] = value.split()
+            items: list[Any] = split_readings(value)
         elif isinstance(value, list | tuple):
             items = list(value)
         else:
             raise ValueError(
-                f"compass must be a list of symbols or one whitespace-separated string, "
-                f"got {type(value).__name__}"
+                f"compass must be a list of symbols or one whitespace-separated string, got {type(value).__name__}"
             )
         if not items:
             raise ValueError("compass log is empty: at least one reading is required")
@@ -115,6 +179,23 @@ class CompassLog(BaseModel):
             raise ValueError(f"compass has {len(items)} readings, more than the maximum of {limit}")
         codes = parse_compass(items)  # LogError (a ValueError) naming the bad index
         return tuple(SYMBOLS[c] for c in codes)
+
+    @model_validator(mode="after")
+    def _ends_by_year_9999(self) -> CompassLog:
+        """The last position's time must exist (``times`` and every consumer compute it)."""
+        if log_end_time(self.start_time, self.n_steps, self.interval_s) is None:
+            raise ValueError(
+                f"the log would end after the year 9999: {self.n_steps} readings every "
+                f"{self.interval_s:g} s from {self.start_time.isoformat().replace('+00:00', 'Z')}"
+            )
+        return self
+
+    @property
+    def end_time(self) -> datetime:
+        """UTC time of the last position, ``start_time + T * interval_s``."""
+        end = log_end_time(self.start_time, self.n_steps, self.interval_s)
+        assert end is not None  # validated
+        return end
 
     @property
     def n_steps(self) -> int:
@@ -134,6 +215,14 @@ class CompassLog(BaseModel):
         k = np.arange(self.n_steps + 1, dtype=np.float64)
         offs = np.round(k * self.interval_s * 1000.0).astype(np.int64)
         return t0 + offs.astype("timedelta64[ms]")
+
+
+def log_end_time(start: datetime, n_steps: int, interval_s: float) -> datetime | None:
+    """``start + n_steps * interval_s`` seconds, or ``None`` past the year 9999 (or overflow)."""
+    try:
+        return start + timedelta(seconds=n_steps * interval_s)
+    except OverflowError:
+        return None
 
 
 def _max_steps(info: ValidationInfo) -> int:
@@ -163,8 +252,9 @@ def parse_log(data: Any, *, max_steps: int = MAX_STEPS, source: str | None = Non
     """
     if isinstance(data, CompassLog):
         if data.n_steps > max_steps:
-            raise LogError(_prefix(source, f"compass has {data.n_steps} readings, more than the "
-                                           f"maximum of {max_steps}"))
+            raise LogError(
+                _prefix(source, f"compass has {data.n_steps} readings, more than the maximum of {max_steps}")
+            )
         return data
     try:
         return CompassLog.model_validate(data, context={"max_steps": max_steps})
@@ -172,8 +262,7 @@ def parse_log(data: Any, *, max_steps: int = MAX_STEPS, source: str | None = Non
         raise LogError(_prefix(source, f"invalid compass log: {format_errors(exc)}")) from exc
 
 
-def parse_log_json(text: str | bytes, *, max_steps: int = MAX_STEPS, source: str | None = None
-                   ) -> CompassLog:
+def parse_log_json(text: str | bytes, *, max_steps: int = MAX_STEPS, source: str | None = None) -> CompassLog:
     """Parse JSON text into a :class:`CompassLog` (:class:`LogError` on bad JSON or content)."""
     try:
         data = json.loads(text)

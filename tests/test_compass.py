@@ -31,9 +31,17 @@ def regular_grid(ny: int, nx: int, cell_m: float = 1000.0) -> CellGrid:
     x = ix * cell_m
     y = iy * cell_m
     lon, lat = proj.inverse(x, y)
-    return CellGrid(shape=(ny, nx), index=np.arange(ny * nx, dtype=np.int64), lon=lon, lat=lat,
-                    x=x.astype(float), y=y.astype(float), dx=np.full(ny * nx, cell_m),
-                    dy=np.full(ny * nx, cell_m), projection=proj)
+    return CellGrid(
+        shape=(ny, nx),
+        index=np.arange(ny * nx, dtype=np.int64),
+        lon=lon,
+        lat=lat,
+        x=x.astype(float),
+        y=y.astype(float),
+        dx=np.full(ny * nx, cell_m),
+        dy=np.full(ny * nx, cell_m),
+        projection=proj,
+    )
 
 
 def test_symbol_table() -> None:
@@ -122,6 +130,24 @@ def test_parse_list_and_string() -> None:
     np.testing.assert_array_equal(a, [1, 1, 2, 8, 3, 8])
     np.testing.assert_array_equal(a, b)
     assert parse_compass([]).size == 0 and parse_compass("  ").size == 0
+
+
+def test_parse_blanks_and_letters_are_ascii() -> None:
+    """Blanks are ASCII whitespace (the JSON schema's class), letters ASCII in any case: Unicode
+    spaces do not separate readings and look-alikes whose upper case is ASCII are refused."""
+    from driftloc.compass import BLANKS, split_readings
+
+    np.testing.assert_array_equal(parse_compass("\vN\fne\r\n e\t"), [0, 1, 2])
+    assert split_readings(BLANKS + "N" + BLANKS + "E" + BLANKS) == ["N", "E"]
+    for bad in ("N\u00a0E", "N\u2003E", "N\x1cE", "N\x85E"):
+        with pytest.raises(LogError, match=r"compass\[0\]"):
+            parse_compass(bad)
+    for bad in ("\u0131dle", "\u017f", "\uff2e"):  # dotless i, long s, fullwidth N
+        with pytest.raises(LogError, match=r"compass\[0\]"):
+            parse_compass([bad])
+        with pytest.raises(LogError, match="unknown compass symbol"):
+            symbol_index(bad)
+    assert symbol_index(" iDlE\t") == IDLE
 
 
 def test_parse_error_names_the_index() -> None:

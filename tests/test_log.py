@@ -15,12 +15,16 @@ from pydantic import ValidationError
 
 from driftloc.compass import SYMBOLS
 from driftloc.errors import LogError
-from driftloc.log import MAX_STEPS, CompassLog, load_log, parse_log, parse_log_json
+from driftloc.log import MAX_STEPS, CompassLog, compass_json_schema, load_log, parse_log, parse_log_json
 
 EXAMPLE: dict[str, Any] = {
-    "log_id": "dive-0017", "depth_m": 10, "start_time": "2011-07-03T06:00:00Z",
-    "interval_s": 3600, "start": {"lat": 33.61, "lon": -118.02},
-    "end": {"lat": 33.55, "lon": -117.91}, "compass": ["NE", "NE", "E", "idle", "SE"],
+    "log_id": "dive-0017",
+    "depth_m": 10,
+    "start_time": "2011-07-03T06:00:00Z",
+    "interval_s": 3600,
+    "start": {"lat": 33.61, "lon": -118.02},
+    "end": {"lat": 33.55, "lon": -117.91},
+    "compass": ["NE", "NE", "E", "idle", "SE"],
 }
 
 
@@ -75,8 +79,7 @@ def test_json_round_trip() -> None:
 
 
 def test_naive_time_is_utc_and_offsets_convert() -> None:
-    assert parse_log(with_(start_time="2011-07-03T06:00:00")).start_time == datetime(
-        2011, 7, 3, 6, tzinfo=UTC)
+    assert parse_log(with_(start_time="2011-07-03T06:00:00")).start_time == datetime(2011, 7, 3, 6, tzinfo=UTC)
     log = parse_log(with_(start_time="2011-07-03T08:00:00+02:00"))
     assert log.start_time == datetime(2011, 7, 3, 6, tzinfo=UTC)
     assert log.start_time.utcoffset().total_seconds() == 0  # type: ignore[union-attr]
@@ -180,17 +183,130 @@ finite_lon = st.floats(-180, 180, allow_nan=False)
     log_id=st.from_regex(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,20}\Z"),
     depth=st.floats(0, 5000, allow_nan=False),
     interval=st.floats(1, 86400, allow_nan=False),
-    lat=finite_lat, lon=finite_lon,
+    lat=finite_lat,
+    lon=finite_lon,
     compass=st.lists(st.sampled_from(SYMBOLS), min_size=1, max_size=50),
     as_string=st.booleans(),
 )
-def test_valid_logs_round_trip(log_id: str, depth: float, interval: float, lat: float, lon: float,
-                               compass: list[str], as_string: bool) -> None:
-    d = {"log_id": log_id, "depth_m": depth, "start_time": "2020-01-01T00:00:00Z",
-         "interval_s": interval, "start": {"lat": lat, "lon": lon},
-         "compass": " ".join(compass) if as_string else compass}
+def test_valid_logs_round_trip(
+    log_id: str, depth: float, interval: float, lat: float, lon: float, compass: list[str], as_string: bool
+) -> None:
+    d = {
+        "log_id": log_id,
+        "depth_m": depth,
+        "start_time": "2020-01-01T00:00:00Z",
+        "interval_s": interval,
+        "start": {"lat": lat, "lon": lon},
+        "compass": " ".join(compass) if as_string else compass,
+    }
     log = parse_log(d)
     assert log.compass == tuple(compass)
     assert log.times.size == len(compass) + 1
     np.testing.assert_array_equal(log.observations, [SYMBOLS.index(c) for c in compass])
     assert parse_log_json(log.model_dump_json()) == log
+
+
+# ---------------------------------------------------------------------------------------------
+# start_time: ISO 8601 only; the last position must exist (year <= 9999)
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("value", [1309672800, 1309672800.5, "1309672800", " 1309672800", "1.3e9", 0, -1, True])
+def test_start_time_refuses_unix_times(value: Any) -> None:
+    with pytest.raises(LogError, match=r"start_time: must be an ISO 8601 date-time"):
+        parse_log(with_(start_time=value))
+    with pytest.raises(ValidationError, match="ISO 8601"):
+        CompassLog.model_validate_json(json.dumps(with_(start_time=value)))
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [
+        ("2011-07-03T06:00:00Z", datetime(2011, 7, 3, 6, tzinfo=UTC)),
+        ("2011-07-03T06:00:00.250+00:00", datetime(2011, 7, 3, 6, 0, 0, 250_000, tzinfo=UTC)),
+        ("2011-07-03 08:00:00+02:00", datetime(2011, 7, 3, 6, tzinfo=UTC)),
+        ("2011-07-03T06:00", datetime(2011, 7, 3, 6, tzinfo=UTC)),
+        ("2011-07-03", datetime(2011, 7, 3, tzinfo=UTC)),
+        (datetime(2011, 7, 3, 6), datetime(2011, 7, 3, 6, tzinfo=UTC)),
+    ],
+)
+def test_start_time_iso_forms(value: Any, expected: datetime) -> None:
+    assert parse_log(with_(start_time=value)).start_time == expected
+
+
+def test_start_time_messages() -> None:
+    with pytest.raises(LogError, match=r"not 'yesterday'$"):
+        parse_log(with_(start_time="yesterday"))
+    with pytest.raises(LogError, match=r"Unix times are not accepted"):
+        parse_log(with_(start_time=1309672800))
+    schema = CompassLog.model_json_schema()["properties"]["start_time"]
+    assert schema["type"] == "string" and schema["format"] == "date-time"
+
+
+def test_log_must_end_by_the_year_9999() -> None:
+    last = datetime(9999, 12, 31, 23, 0, tzinfo=UTC)
+    ok = parse_log(with_(start_time="9999-12-31T18:00:00Z", interval_s=3600))  # 5 readings: 23:00
+    assert ok.end_time == last and ok.times[-1] == np.datetime64("9999-12-31T23:00:00")
+    for changes in (
+        {"start_time": "9999-12-31T19:00:01Z", "interval_s": 3600},
+        {"start_time": "9999-12-01T00:00:00Z", "interval_s": 86400.0 * 365},
+        {"interval_s": 1e300},
+        {"interval_s": 1e15},
+    ):
+        with pytest.raises(LogError, match=r"log: the log would end after the year 9999: 5 readings every"):
+            parse_log(with_(**changes))
+        with pytest.raises(ValidationError, match="after the year 9999"):
+            CompassLog.model_validate_json(json.dumps(with_(**changes)))
+    assert parse_log(EXAMPLE).end_time == datetime(2011, 7, 3, 11, tzinfo=UTC)
+
+
+# ---------------------------------------------------------------------------------------------
+# the compass field's JSON schema is the parser's rule
+# ---------------------------------------------------------------------------------------------
+
+
+def test_compass_schema_is_the_fields_schema() -> None:
+    assert CompassLog.model_json_schema()["properties"]["compass"] == compass_json_schema()
+    assert compass_json_schema()["anyOf"][0]["minItems"] == 1
+
+
+BLANKS_ALL = [" ", "\t", "\n", "\r", "\f", "\v", "\u00a0", "\u2003", "\x1c", "\x85", "\u3000", "\ufeff"]
+_token = st.one_of(
+    st.sampled_from(SYMBOLS).flatmap(
+        lambda s: st.lists(st.booleans(), min_size=len(s), max_size=len(s)).map(
+            lambda up: "".join(c.upper() if u else c.lower() for c, u in zip(s, up, strict=True))
+        )
+    ),
+    st.sampled_from(["NNE", "up", "ıdle", "ſ", "Ｎ", "N-E", "0", "", "nw\u0301", "iDlE"]),
+)
+_blanks = st.lists(st.sampled_from(BLANKS_ALL), max_size=3).map("".join)
+
+
+@st.composite
+def compass_values(draw: st.DrawFn) -> Any:
+    if draw(st.booleans()):  # one string
+        tokens = draw(st.lists(_token, max_size=6))
+        out = draw(_blanks)
+        for tok in tokens:
+            out += tok + draw(_blanks.filter(bool) if draw(st.booleans()) else _blanks)
+        return out
+    items = draw(st.lists(st.tuples(_blanks, _token, _blanks).map("".join), max_size=5))
+    if draw(st.integers(0, 9)) == 0:
+        items.append(draw(st.sampled_from([3, None, ["N"]])))
+    return items
+
+
+@settings(max_examples=400, deadline=None)
+@given(value=compass_values())
+def test_compass_schema_accepts_exactly_what_the_parser_accepts(value: Any) -> None:
+    """The schema, checked by a JSON-schema validator with its own regex engine, and the parser
+    agree on every value: symbols in any case, ASCII blanks around and between them, nothing else
+    (Unicode spaces, look-alike letters)."""
+    jsonschema_rs = pytest.importorskip("jsonschema_rs")
+    schema_ok = jsonschema_rs.validator_for(compass_json_schema()).is_valid(value)
+    try:
+        CompassLog.model_validate(with_(compass=value))
+        parser_ok = True
+    except ValidationError:
+        parser_ok = False
+    assert schema_ok == parser_ok, value
