@@ -28,7 +28,6 @@ in canonical spelling. :func:`compass_json_schema` states exactly this rule for 
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 from datetime import UTC, datetime, timedelta
@@ -136,22 +135,22 @@ class CompassLog(BaseModel):
 
     @field_validator("start_time", mode="before")
     @classmethod
-    def _iso_only(cls, value: Any) -> Any:
-        """ISO 8601 text or a datetime: pydantic alone would read ``1309672800`` (or the string
-        ``"1309672800"``) as a Unix time."""
-        if isinstance(value, datetime):
+    def _not_unix(cls, value: Any) -> Any:
+        """ISO 8601 text or a datetime only: pydantic alone would read a number, or a string of
+        one (``1309672800``, ``"1309672800"``), as a Unix time. Anything else goes on to
+        pydantic's own date-time parser and its messages."""
+        if isinstance(value, datetime) or (isinstance(value, str) and _ISO_DATE.match(value)):
             return value
-        if isinstance(value, str) and _ISO_DATE.match(value):
-            return value
-        unix = isinstance(value, int | float) and not isinstance(value, bool)
         if isinstance(value, str):
             try:
-                unix = math.isfinite(float(value))
+                float(value)
             except ValueError:
-                pass
+                return value
+        elif not isinstance(value, int | float) or isinstance(value, bool):
+            return value
         raise ValueError(
-            f"must be an ISO 8601 date-time such as 2011-07-03T06:00:00Z, not {value!r}"
-            + (" (Unix times are not accepted)" if unix else "")
+            f"must be an ISO 8601 date-time such as 2011-07-03T06:00:00Z, not the number {value!r} "
+            "(Unix times are not accepted)"
         )
 
     @field_validator("start_time")

@@ -211,7 +211,7 @@ def test_valid_logs_round_trip(
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("value", [1309672800, 1309672800.5, "1309672800", " 1309672800", "1.3e9", 0, -1, True])
+@pytest.mark.parametrize("value", [1309672800, 1309672800.5, "1309672800", " 1309672800", "1.3e9", "2011", 0, -1])
 def test_start_time_refuses_unix_times(value: Any) -> None:
     with pytest.raises(LogError, match=r"start_time: must be an ISO 8601 date-time"):
         parse_log(with_(start_time=value))
@@ -235,9 +235,12 @@ def test_start_time_iso_forms(value: Any, expected: datetime) -> None:
 
 
 def test_start_time_messages() -> None:
-    with pytest.raises(LogError, match=r"not 'yesterday'$"):
+    with pytest.raises(LogError, match=r"start_time: Input should be a valid datetime"):
         parse_log(with_(start_time="yesterday"))
-    with pytest.raises(LogError, match=r"Unix times are not accepted"):
+    for value in (None, True, [2011, 7, 3]):
+        with pytest.raises(LogError, match=r"start_time: Input should be a valid datetime"):
+            parse_log(with_(start_time=value))
+    with pytest.raises(LogError, match=r"not the number 1309672800 \(Unix times are not accepted\)"):
         parse_log(with_(start_time=1309672800))
     schema = CompassLog.model_json_schema()["properties"]["start_time"]
     assert schema["type"] == "string" and schema["format"] == "date-time"
