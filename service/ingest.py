@@ -44,7 +44,6 @@ from driftloc.log import CompassLog
 from service.auth import UPLOAD_ROLES, Principal, authorize, missing_key
 from service.db import dialect_insert, utcnow
 from service.errors import (
-    InvalidInput,
     InvalidRequest,
     LogConflict,
     LogInFuture,
@@ -126,17 +125,11 @@ def ingest_upload(
 
 
 def check_times(compass_log: CompassLog, max_future_s: float | None = None) -> None:
-    """:class:`InvalidInput` for a log ending after the year 9999; :class:`LogInFuture` for one
-    whose last position lies more than ``max_future_s`` ahead of now (a drifter posts a log
-    after surfacing: its readings are in the past; the slack absorbs clock skew)."""
-    try:
-        end = end_time(compass_log.start_time, compass_log.n_steps, compass_log.interval_s)
-    except OverflowError:
-        raise InvalidInput(
-            f"log {compass_log.log_id!r} would end after the year 9999: "
-            f"{compass_log.n_steps} readings every {compass_log.interval_s:g} s "
-            f"from {compass_log.start_time.isoformat()}"
-        ) from None
+    """:class:`LogInFuture` for a log whose last position lies more than ``max_future_s`` ahead
+    of now (a drifter posts a log after surfacing: its readings are in the past; the slack
+    absorbs clock skew). A log ending after the year 9999 never gets here: :class:`CompassLog`
+    refuses it."""
+    end = end_time(compass_log.start_time, compass_log.n_steps, compass_log.interval_s)
     if max_future_s is not None and end > utcnow() + timedelta(seconds=max_future_s):
         raise LogInFuture(
             f"log {compass_log.log_id!r} ends at {end.isoformat().replace('+00:00', 'Z')} "

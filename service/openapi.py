@@ -14,7 +14,6 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
-from driftloc.compass import SYMBOLS
 from driftloc.log import CompassLog
 from service.deps import route_policies
 from service.errors import Problem, problem_responses
@@ -33,7 +32,6 @@ def build_openapi(app: FastAPI) -> dict[str, Any]:
     )
     schemas = spec.setdefault("components", {}).setdefault("schemas", {})
     schemas.update(extra["$defs"])
-    schemas["CompassLog"]["properties"]["compass"] = compass_schema()
     _document_access(app, spec)
     return spec
 
@@ -57,27 +55,6 @@ def _document_access(app: FastAPI, spec: dict[str, Any]) -> None:
             responses = op.setdefault("responses", {})
             for status, response in auth.items():
                 responses.setdefault(str(status), response)
-
-
-def _any_case(word: str) -> str:
-    return "".join(f"[{c.upper()}{c.lower()}]" for c in word)
-
-
-def compass_schema() -> dict[str, Any]:
-    """What the log parser accepts for ``compass`` (a non-empty list of symbols, any case,
-    blanks around them allowed, or one whitespace-separated string of them), which pydantic's
-    own schema of the field (``array of string``) does not say."""
-    symbol = "(?:" + "|".join(_any_case(s) for s in sorted(SYMBOLS, key=len, reverse=True)) + ")"
-    return {
-        "description": "direction of the move during each interval, one of "
-        + ", ".join(SYMBOLS)
-        + " (any case): a list, or one whitespace-separated string",
-        "title": "Compass",
-        "anyOf": [
-            {"type": "array", "minItems": 1, "items": {"type": "string", "pattern": rf"^\s*{symbol}\s*$"}},
-            {"type": "string", "pattern": rf"^\s*{symbol}(?:\s+{symbol})*\s*$"},
-        ],
-    }
 
 
 def install_openapi(app: FastAPI) -> None:
