@@ -332,6 +332,7 @@ class CompassHMM:
         self._pred: dict[int, Predecessors] = {}
         self._links: dict[tuple[int, str], Links] = {}
         self._succ: dict[int, Successors] = {}
+        self._pull_w: dict[int, NDArray[np.float64]] = {}
 
     @property
     def n(self) -> int:
@@ -364,6 +365,19 @@ class CompassHMM:
                 w = np.empty((N_SYMBOLS, 0), dtype=np.float64)
             self._succ[record] = Successors(ptr=lk.ptr, code=lk.code, p=lk.p, logp=logp, logp_error=err, w=w)
         return self._succ[record]
+
+    def pull_weights(self, record: int) -> NDArray[np.float64]:
+        """``(9, E)`` float64 weight table of :meth:`predecessors` order (by destination):
+        ``P_ij * Q[sym_ij, o]`` for reading o, as :class:`Successors` has by source; ``(9, 0)``
+        above :data:`WEIGHT_TABLE_MAX_BYTES`. Cached."""
+        if record not in self._pull_w:
+            lk = self.links(record, "dst")
+            if N_SYMBOLS * 8 * lk.p.size <= WEIGHT_TABLE_MAX_BYTES:
+                sym = (lk.code >> np.uint32(SYM_SHIFT)).astype(np.intp)
+                self._pull_w[record] = np.ascontiguousarray(lk.p[None, :] * self.Qt[:, sym])
+            else:
+                self._pull_w[record] = np.empty((N_SYMBOLS, 0), dtype=np.float64)
+        return self._pull_w[record]
 
     def step_records(self, n_steps: int, start_record: int = 0) -> NDArray[np.int64]:
         """``(n_steps,)`` record index of the matrix used for each interval (as
@@ -595,28 +609,37 @@ _MASK = np.uint32(CELL_MASK)
 _SHIFT = np.uint32(SYM_SHIFT)
 
 
+#: a forward step pulls into every cell of its window (by destination) unless the live
+#: sources have fewer than this fraction of the window's entries: then it pushes from them
+_PUSH_FRACTION = 0.6
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _push_forward(obs, blk, ptr, code, p, qt, w, alphas, win, scales, act):  # pragma: no cover
-    """Scaled forward recursion over all T + 1 stored vectors, pushing each live cell's mass
-    to its successors (by-source structure).
+def _push_forward(
+    obs, blk, ptr, code, p, qt, w, ptr_d, code_d, w_d, alphas, win, scales, act
+):  # pragma: no cover - jit
+    """Scaled forward recursion over all T + 1 stored vectors.
 
     ``alphas`` ``(T + 1, N)``: row 0 holds the normalised start on entry; row t + 1 receives
-    the normalised alpha_{t+1} in the window ``win[t + 1] = [lo, hi)`` of the cells that can
-    receive mass (zeroed here; the rest of the row is left as it was, so a reused buffer is
-    fine), ``scales[t]`` its pre-normalisation sum. ``w`` is the weight table of
-    :class:`Successors` (``(9, 0)``: the products are formed here). ``act`` ``(N,)`` scratch.
+    the normalised alpha_{t+1} (the whole row: a reused buffer is fine), ``scales[t]`` its
+    pre-normalisation sum, ``win[t + 1] = [lo, hi)`` the cells that can hold mass (the
+    successors of the cells holding mass at t). ``act`` ``(N,)`` scratch.
 
-    Sources are visited in ascending id, so every destination accumulates its terms
-    ``alpha_t[i] * (P_ij * Q[sym_ij, o_t])`` in ascending source order, as the by-destination
-    kernel (:func:`_forward_pass`) does: the vectors are the same bit for bit, but only the
-    successors of cells holding mass are visited (a deterministic start touches a handful at
-    first). Unsigned cell ids spare the negative-index checks.
+    A step either pushes each live cell's mass to its successors (by-source structure ``ptr``,
+    ``code``, weight table ``w``) or, once the live cells fill most of the window, pulls into
+    each cell of the window from its predecessors (by-destination ``ptr_d``, ``code_d``,
+    ``w_d``): tight loops with no read-modify-write. Either way every cell sums its terms
+    ``alpha_t[i] * (P_ij * Q[sym_ij, o_t])`` in ascending source order, as
+    :func:`_forward_pass` does, so the vectors are the same bit for bit. An empty weight
+    table (``(9, 0)``) means the products are formed here (and no pulling without ``w_d``).
+    Unsigned indices spare numba's negative-index checks.
 
     Returns ``(first step with zero mass or -1, smallest positive normalised value seen)``.
     """
     n = alphas.shape[1]
     T = obs.size
     tables = w.shape[1] > 0
+    can_pull = w_d.shape[1] > 0
     m = 0
     low = np.inf
     a0 = alphas[0]
@@ -631,40 +654,58 @@ def _push_forward(obs, blk, ptr, code, p, qt, w, alphas, win, scales, act):  # p
         cur = alphas[t]
         nxt = alphas[t + 1]
         b = blk[t]
+        pb = ptr[b]
         lo = n
         hi = 0
+        out = 0
         for k in range(m):  # destinations ascend within a source
-            i = act[k]
-            e0 = ptr[b, i]
-            e1 = ptr[b, i + 1]
+            i = np.uint64(act[k])
+            e0 = pb[i]
+            e1 = pb[i + np.uint64(1)]
             if e1 > e0:
+                out += e1 - e0
                 lo = min(lo, np.int64(code[e0] & _MASK))
                 hi = max(hi, np.int64(code[e1 - 1] & _MASK) + 1)
         hi = max(hi, lo)
         win[t + 1, 0] = lo
         win[t + 1, 1] = hi
-        nxt[lo:hi] = 0.0
-        qr = qt[obs[t]]
-        wr = w[obs[t]]
-        for k in range(m):
-            i = act[k]
-            a = cur[i]
-            if tables:
-                for e in range(ptr[b, i], ptr[b, i + 1]):
-                    nxt[code[e] & _MASK] += a * wr[e]
-            else:
-                for e in range(ptr[b, i], ptr[b, i + 1]):
-                    c = code[e]
-                    nxt[c & _MASK] += a * (p[e] * qr[c >> _SHIFT])
+        nxt[:lo] = 0.0
+        nxt[hi:] = 0.0
+        pd = ptr_d[b]
         total = 0.0
-        for j in range(lo, hi):
-            total += nxt[j]
+        if can_pull and out >= _PUSH_FRACTION * (pd[hi] - pd[lo]):
+            wr = w_d[obs[t]]
+            for j in range(np.uint64(lo), np.uint64(hi)):
+                acc = 0.0
+                for e in range(np.uint64(pd[j]), np.uint64(pd[j + np.uint64(1)])):
+                    acc += cur[code_d[e] & _MASK] * wr[e]
+                nxt[j] = acc
+                total += acc
+        else:
+            nxt[lo:hi] = 0.0
+            if tables:
+                wr = w[obs[t]]
+                for k in range(m):
+                    i = np.uint64(act[k])
+                    a = cur[i]
+                    for e in range(np.uint64(pb[i]), np.uint64(pb[i + np.uint64(1)])):
+                        nxt[code[e] & _MASK] += a * wr[e]
+            else:
+                qr = qt[obs[t]]
+                for k in range(m):
+                    i = np.uint64(act[k])
+                    a = cur[i]
+                    for e in range(np.uint64(pb[i]), np.uint64(pb[i + np.uint64(1)])):
+                        c = code[e]
+                        nxt[c & _MASK] += a * (p[e] * qr[c >> _SHIFT])
+            for j in range(np.uint64(lo), np.uint64(hi)):
+                total += nxt[j]
         scales[t] = total
         if not (total > 0.0 and total < np.inf):
             return t, low
         inv = 1.0 / total
         m = 0
-        for j in range(lo, hi):
+        for j in range(np.uint64(lo), np.uint64(hi)):
             x = nxt[j] * inv
             nxt[j] = x
             if x > 0.0:
@@ -711,11 +752,12 @@ def _viterbi_within(obs, blk, ptr, code, logp, logqt, gam, theta, scores, seen, 
         g = gam[t]
         b = blk[t]
         lq = logqt[obs[t]]
-        for k in range(seen_ptr[t], seen_ptr[t + 1]):
-            i = seen[k]
+        pb = ptr[b]
+        for k in range(np.uint64(seen_ptr[t]), np.uint64(seen_ptr[t + 1])):
+            i = np.uint64(seen[k])
             if every or g[i] >= theta:
                 v = cv[i]
-                for e in range(ptr[b, i], ptr[b, i + 1]):
+                for e in range(np.uint64(pb[i]), np.uint64(pb[i + np.uint64(1)])):
                     c = code[e]
                     j = c & _MASK
                     old = nv[j]
@@ -821,7 +863,7 @@ def _credible_top(row, lo, hi, level, area, cut, total, top, pos):  # pragma: no
     sums at and before the crossing minus / from the threshold; ``count = -1`` when the values
     taken do not reach it."""
     q = 0
-    for k in range(lo, hi):
+    for k in range(np.uint64(lo), np.uint64(hi)):
         v = row[k]
         if v > 0.0 and v >= cut:
             top[q] = v
@@ -878,7 +920,7 @@ def _credible_count(row, lo, hi, level, area, total, vmax, m, top, pos):  # prag
             if cut < 1e-300:
                 break
             s = 0.0
-            for k in range(lo, hi):
+            for k in range(np.uint64(lo), np.uint64(hi)):
                 v = row[k]
                 s += v if v >= cut else 0.0
             if s >= thr + 2.0 * tol:
@@ -901,14 +943,14 @@ def _summarise(
     best = -1.0
     arg = 0
     m = 0
-    for k in range(lo, hi):
+    for k in range(np.uint64(lo), np.uint64(hi)):
         v = row[k] / scale
         row[k] = v
         total += v
         m += 1 if v > 0.0 else 0
         if v > best:
             best = v
-            arg = k
+            arg = np.int64(k)
     if m == 0:
         arg = 0
         best = 0.0
@@ -960,14 +1002,15 @@ def _backward_summaries(
             qr = qt[obs[t]]
             wr = w[obs[t]]
             inv = 1.0 / scales[t]
-            for i in range(lo, hi):
+            pb = ptr[b]
+            for i in range(np.uint64(lo), np.uint64(hi)):
                 if a[i] > 0.0:
                     acc = 0.0
                     if tables:
-                        for e in range(ptr[b, i], ptr[b, i + 1]):
+                        for e in range(np.uint64(pb[i]), np.uint64(pb[i + np.uint64(1)])):
                             acc += wr[e] * bn[code[e] & _MASK]
                     else:
-                        for e in range(ptr[b, i], ptr[b, i + 1]):
+                        for e in range(np.uint64(pb[i]), np.uint64(pb[i + np.uint64(1)])):
                             c = code[e]
                             acc += (p[e] * qr[c >> _SHIFT]) * bn[c & _MASK]
                     x = acc * inv
@@ -978,7 +1021,7 @@ def _backward_summaries(
                 else:
                     bc[i] = 0.0
         else:
-            for i in range(lo, hi):
+            for i in range(np.uint64(lo), np.uint64(hi)):
                 g = a[i] * bc[i] if a[i] > 0.0 else 0.0
                 a[i] = g
                 s += g
@@ -1443,13 +1486,15 @@ def _fused(
     succ = [hmm.successors(r) for r in used]
     ptr, (code, p, logp) = _stack(succ, ("code", "p", "logp"))
     w = _stack_weights(succ)
+    ptr_d, (code_d,) = _stack([hmm.predecessors(r) for r in used], ("code",))
+    w_d = _stack_tables([hmm.pull_weights(r) for r in used])
     ws = _workspace(T, n)
     win = ws.win
     # the dense marginals must be zero outside the windows: a fresh buffer
     alphas = np.zeros((T + 1, n), dtype=np.float64) if marginals else ws.alphas
     alphas[0] = pi
     scales = np.empty(T, dtype=np.float64)
-    fdead, low = _push_forward(obs, blk, ptr, code, p, hmm.Qt, w, alphas, win, scales, ws.act)
+    fdead, low = _push_forward(obs, blk, ptr, code, p, hmm.Qt, w, ptr_d, code_d, w_d, alphas, win, scales, ws.act)
     vit = _Restricted(hmm, obs, pi, end, used, blk, ptr, code, p, logp, alphas, ws) if do_viterbi else None
     if fdead >= 0:
         if vit is not None:  # the Viterbi's error comes first (as viterbi() before forward_backward())
@@ -1500,9 +1545,14 @@ def _stack_weights(succ: Sequence[Successors]) -> NDArray[np.float64]:
     every record has one)."""
     if any(sc.w.shape[1] != sc.p.size for sc in succ):
         return np.empty((N_SYMBOLS, 0), dtype=np.float64)
-    if len(succ) == 1:
-        return succ[0].w
-    return np.concatenate([sc.w for sc in succ], axis=1)
+    return _stack_tables([sc.w for sc in succ])
+
+
+def _stack_tables(tables: Sequence[NDArray[np.float64]]) -> NDArray[np.float64]:
+    """``(9, E)`` tables concatenated like :func:`_stack` (``(9, 0)`` if one is empty)."""
+    if any(tb.shape[1] == 0 for tb in tables):
+        return np.empty((N_SYMBOLS, 0), dtype=np.float64)
+    return tables[0] if len(tables) == 1 else np.concatenate(tables, axis=1)
 
 
 class _Restricted:
@@ -2011,7 +2061,7 @@ def localize(
         fused, post = _fused(
             hmm,
             obs,
-            pi,
+            _check_start(pi, grid.n),  # normalised once more, as viterbi() does: the same bits
             _check_end(end_log, grid.n),
             used,
             blk,
