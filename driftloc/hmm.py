@@ -75,6 +75,7 @@ from __future__ import annotations
 import math
 import threading
 import types
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC
@@ -295,6 +296,7 @@ class Successors:
     p: NDArray[np.float64]
     logp: NDArray[np.float32]
     logp_error: float = 0.0  #: ``max |logp - log P|`` (the float32 rounding)
+    p_min: float = 1.0  #: smallest ``P`` entry
     #: ``(9, E)`` float64 ``w[o, e] = p[e] * Q[sym_e, o]``, the factor of entry e for reading o
     #: (the products the kernels would form, precomputed); ``(9, 0)`` above
     #: :data:`WEIGHT_TABLE_MAX_BYTES`
@@ -363,7 +365,9 @@ class CompassHMM:
                 w = np.ascontiguousarray(lk.p[None, :] * self.Qt[:, sym])
             else:
                 w = np.empty((N_SYMBOLS, 0), dtype=np.float64)
-            self._succ[record] = Successors(ptr=lk.ptr, code=lk.code, p=lk.p, logp=logp, logp_error=err, w=w)
+            self._succ[record] = Successors(
+                ptr=lk.ptr, code=lk.code, p=lk.p, logp=logp, logp_error=err, p_min=float(lk.p.min(initial=1.0)), w=w
+            )
         return self._succ[record]
 
     def pull_weights(self, record: int) -> NDArray[np.float64]:
@@ -398,6 +402,9 @@ def _as_hmm(model: CompassHMM | Chain, emission: Emission | None) -> CompassHMM:
 
 def _plan(hmm: CompassHMM, n_steps: int, start_record: int) -> tuple[list[int], NDArray[np.int64]]:
     """Distinct records used by a log and the per-step block index into that list."""
+    if len(hmm.chain.P) == 1:
+        hmm.step_records(n_steps, start_record)  # checks start_record
+        return [0], np.zeros(n_steps, dtype=np.int64)
     recs = hmm.step_records(n_steps, start_record)
     used, blk = np.unique(recs, return_inverse=True)
     return [int(r) for r in used], blk.astype(np.int64).ravel()
@@ -1254,12 +1261,22 @@ def _sum_path_terms(
 ) -> float:
     """Joint log-probability of path ``x`` from its per-step ``P[x_t, x_{t+1}]`` and true
     symbols (a symbol is irrelevant where ``pij`` is 0)."""
-    with np.errstate(divide="ignore"):
-        total = float(np.log(pi[x[0]])) + float(np.sum(np.log(pij)))
-    total += float(np.sum(hmm.logQ[np.where(pij > 0, sym, 0), obs]))
-    if end is not None:
-        total += float(end[x[-1]])
-    return total
+    last = 0.0 if end is None else float(end[x[-1]])
+    return float(_path_score(float(pi[x[0]]), pij, np.asarray(sym, dtype=np.int64), obs, hmm.logQ, last))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _path_score(pi0, pij, sym, obs, logq, last):  # pragma: no cover - jit
+    """``log pi0 + sum_t log pij[t] + sum_t logQ[sym[t], obs[t]] + last``, summed in that
+    order (``-inf`` when a factor is 0; the symbol of a step with ``pij = 0`` is not read)."""
+    total = np.log(pi0)
+    for t in range(pij.size):
+        total += np.log(pij[t])
+    emit = 0.0
+    for t in range(pij.size):
+        if pij[t] > 0.0:
+            emit += logq[sym[t], obs[t]]
+    return total + emit + last
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1512,7 +1529,7 @@ def _fused(
     final[lo:hi] = alphas[T, lo:hi]
     vres = None
     if vit is not None:  # alphas now holds the marginals
-        weight = min(float(sc.p.min(initial=1.0)) for sc in succ) * float(hmm.Q[hmm.Q > 0].min())
+        weight = min(sc.p_min for sc in succ) * float(hmm.Q[hmm.Q > 0].min())
         if ok and low * weight >= _MIN_TRUSTED_PRODUCT:
             slack = math.log(2.0) + 2.0 * float(np.array([sc.logp_error for sc in succ])[blk].sum())
 
@@ -1577,6 +1594,8 @@ class _Restricted:
     ) -> None:
         self.hmm, self.obs, self.pi, self.end, self.used, self.blk = hmm, obs, pi, end, used, blk
         self.ptr, self.code, self.p, self.logp, self.gam, self.ws = ptr, code, p, logp, gam, ws
+        with np.errstate(divide="ignore"):
+            self.log_pi = np.log(pi)
 
     def score(self, path: NDArray[np.int64]) -> float:
         """Exact joint log-probability of a path (``-inf`` if it is impossible)."""
@@ -1589,8 +1608,7 @@ class _Restricted:
         hmm, obs, T, ws = self.hmm, self.obs, int(self.obs.size), self.ws
         scores = ws.scores
         try:
-            with np.errstate(divide="ignore"):
-                np.log(self.pi, out=scores[0])
+            scores[0] = self.log_pi
             dead = _viterbi_within(
                 obs, self.blk, self.ptr, self.code, self.logp, hmm.logQt, self.gam, theta, scores, ws.seen, ws.seen_ptr
             )
@@ -1777,16 +1795,23 @@ def _end_beta(
 # ----------------------------------------------------------------------------------------------
 
 
+_cell_sizes: weakref.WeakKeyDictionary[CellGrid, float] = weakref.WeakKeyDictionary()
+
+
 def cell_size_m(grid: CellGrid) -> float:
-    """Typical cell size in metres: median of ``sqrt(dx * dy)``."""
-    return float(np.median(np.sqrt(grid.dx * grid.dy)))
+    """Typical cell size in metres: median of ``sqrt(dx * dy)`` (kept per grid)."""
+    size = _cell_sizes.get(grid)
+    if size is None:
+        size = _cell_sizes[grid] = float(np.median(np.sqrt(grid.dx * grid.dy)))
+    return size
 
 
 def _snap(grid: CellGrid, lon: float, lat: float, what: str, max_offset_km: float | None) -> tuple[int, float, float]:
     """Nearest water cell of a fix and the fix on the local plane; LogError if too far."""
     if not (np.isfinite(lon) and np.isfinite(lat)):
         raise LogError(f"{what} fix must have finite coordinates, got lat={lat}, lon={lon}")
-    cell, dist = grid.locate(np.float64(lon), np.float64(lat))
+    x, y = grid.projection.forward(lon, lat)
+    dist, cell = grid.tree.query([float(x), float(y)])  # as grid.locate, on this thread only
     limit_m = MAX_OFFSET_CELLS * cell_size_m(grid) if max_offset_km is None else 1000.0 * max_offset_km
     d = float(dist)
     if d > limit_m:
@@ -1795,7 +1820,6 @@ def _snap(grid: CellGrid, lon: float, lat: float, what: str, max_offset_km: floa
             f"water cell of the model (limit {limit_m / 1000:.1f} km): it is on land or outside "
             "the model grid"
         )
-    x, y = grid.projection.forward(lon, lat)
     return int(cell), float(x), float(y)
 
 
@@ -1971,10 +1995,28 @@ def _iso(t: np.datetime64) -> str:
     return str(np.datetime_as_string(np.datetime64(t, "s"), unit="s")) + "Z"
 
 
+class _GroupTables(NamedTuple):
+    labels: NDArray[np.object_]  #: ``(N,)`` region label of every cell (``Groups.label_of``)
+    absorption_t: Any  #: ``(g, N)`` CSR transpose of ``Groups.absorption``, or None
+
+
+_group_tables: weakref.WeakKeyDictionary[Groups, _GroupTables] = weakref.WeakKeyDictionary()
+
+
+def _tables_of(groups: Groups) -> _GroupTables:
+    """Per-cell labels and the transposed absorption matrix of an analysis, kept per analysis."""
+    tables = _group_tables.get(groups)
+    if tables is None:
+        g = groups.n_attractors
+        names = np.array([f"B_{a + 1}" for a in range(g)] + [tg.label for tg in groups.transient_groups], dtype=object)
+        which = np.where(groups.attractor >= 0, groups.attractor, g + groups.group).astype(np.int64)
+        absorption_t = None if groups.absorption is None else sp.csr_matrix(groups.absorption.T)
+        tables = _group_tables[groups] = _GroupTables(names[which], absorption_t)
+    return tables
+
+
 def _region_labels(groups: Groups, cells: NDArray[np.int64]) -> tuple[str, ...]:
-    uniq, inv = np.unique(cells, return_inverse=True)
-    labels = [groups.label_of(int(c)) for c in uniq]
-    return tuple(labels[i] for i in inv.ravel())
+    return tuple(_tables_of(groups).labels[cells].tolist())
 
 
 def check_interval(chain: Chain, log: CompassLog) -> None:
@@ -2094,7 +2136,7 @@ def localize(
         final_region = regions[-1]
         labels = tuple(f"B_{i + 1}" for i in range(groups.n_attractors))
         if groups.absorption is not None:
-            absorption = post.final @ groups.absorption
+            absorption = _tables_of(groups).absorption_t @ post.final  # = final @ absorption
     return Track(
         log_id=log.log_id,
         times=log.times.astype("datetime64[s]"),

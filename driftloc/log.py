@@ -47,7 +47,7 @@ from pydantic import (
     model_validator,
 )
 
-from driftloc.compass import SYMBOLS, parse_compass, split_readings
+from driftloc.compass import SYMBOL_INDEX, SYMBOLS, parse_compass, split_readings
 from driftloc.errors import LogError
 
 #: default maximum number of compass readings in one log (callers may pass another limit)
@@ -204,7 +204,10 @@ class CompassLog(BaseModel):
     @property
     def observations(self) -> NDArray[np.int8]:
         """``(T,)`` int8 symbol indices 0..8 of the readings (8 = idle)."""
-        return parse_compass(self.compass)
+        try:  # stored in canonical spelling once validated
+            return np.fromiter((SYMBOL_INDEX[s] for s in self.compass), dtype=np.int8, count=len(self.compass))
+        except KeyError:  # built without validation (model_construct)
+            return parse_compass(self.compass)
 
     @property
     def times(self) -> NDArray[np.datetime64]:
