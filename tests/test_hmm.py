@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from driftloc.analysis import Groups, analyze
@@ -784,6 +784,7 @@ def assert_same_posterior(a: Any, b: Any) -> None:
 
 @SETTINGS
 @given(seed=st.integers(0, 10_000), kind=st.sampled_from(["move", "flow"]), use_end=st.booleans(), ties=st.booleans())
+@example(seed=5514, kind="move", use_end=False, ties=True)  # a start vector that normalises to other bits twice
 def test_fused_localize_equals_viterbi_and_checkpointed(seed: int, kind: str, use_end: bool, ties: bool) -> None:
     """localize's fused path: the Viterbi path of viterbi() bit for bit (the restricted
     recursion is exact), the posterior of the checkpointed kernels, on random chains; with
@@ -808,8 +809,10 @@ def test_fused_localize_equals_viterbi_and_checkpointed(seed: int, kind: str, us
     rec = int(rng.integers(0, len(chain.P)))
     log = tiny_log(chain, obs)
     kw: dict[str, Any] = dict(start=pi, start_record=rec)
-    try:
-        ref = viterbi(hmm, obs, pi, end_log=end, start_record=rec)
+    from driftloc.hmm import _check_start
+
+    try:  # localize normalises a start vector, then decodes with it (viterbi() normalises again)
+        ref = viterbi(hmm, obs, _check_start(pi, chain.n), end_log=end, start_record=rec)
     except ImpossibleLogError as exc:
         with pytest.raises(ImpossibleLogError) as info:
             _localize_with_end(hmm, log, end, kw, "fused")
