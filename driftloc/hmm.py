@@ -57,14 +57,32 @@ Inside a part the K steps advance as a wavefront over the cells, so the chain's 
 read from memory about once per block instead of once per step.
 
 Forward-backward is the scaled algorithm (each forward vector normalised to sum 1, the scale
-factors give the log-likelihood). To keep memory at ``O(sqrt(T) N)`` instead of ``O(T N)``, the
-forward pass keeps a checkpoint every ``K = ceil(sqrt(T + 1))`` steps and the backward pass
-recomputes each block's forward vectors from its checkpoint. Per-step summaries (marginal of a
-given path's cell, MAP cell, smallest credible region and its area) are computed on the fly;
-the dense ``(T + 1, N)`` float32 marginals are returned only on request.
+factors give the log-likelihood), in one of two ways (``method=``, same results):
 
-The parallel kernels use numba's threading layer (OpenMP here, thread-safe); GNU OpenMP is not
-fork-safe, so start worker processes with "spawn"/"forkserver" after using them.
+``"checkpointed"`` (large chains, several threads)
+    To keep memory at ``O(sqrt(T) N)`` instead of ``O(T N)``, the forward pass keeps a
+    checkpoint every ``K = ceil(sqrt(T + 1))`` steps and the backward pass recomputes each
+    block's forward vectors from its checkpoint; :func:`localize` runs :func:`viterbi` first.
+``"fused"`` (one thread and ``(T + 1) N <= FUSED_MAX_ENTRIES``: the service's models)
+    Two sweeps over all T + 1 stored forward vectors in per-thread buffers reused across calls:
+    the forward pass visits only the successors of the cells holding mass (pushing from them
+    while they are few, pulling by destination once they fill the window), the backward pass
+    turns each vector into its marginal and its summaries on the way. :func:`localize` then
+    finds the Viterbi path with the max-product recursion restricted to the cells whose
+    posterior marginal is at least ``P(path) / P(readings)`` for a known path: every cell of a
+    most likely path passes that bound, so the path is :func:`viterbi`'s, bit for bit, while
+    the recursion touches a tenth of the cells on the sample (see :func:`_fused`). The sums
+    run in the order of the by-destination kernels, so the vectors equal theirs; per-record
+    ``(9, E)`` tables of ``P_ij Q[sym_ij, o]`` (<= 32 MiB) spare the products.
+
+Per-step summaries (marginal of a given path's cell, MAP cell, smallest credible region and
+its area) are computed in the kernels without sorting every cell (:func:`_credible_count`); the
+dense ``(T + 1, N)`` float32 marginals are returned only on request.
+
+All kernels release the GIL (``nogil``): threads of one process localize concurrently, each on
+its own buffers. The parallel kernels use numba's threading layer (OpenMP here, thread-safe);
+GNU OpenMP is not fork-safe, so start worker processes with "spawn"/"forkserver" after using
+them.
 
 All probabilities are natural; ``log`` is the natural logarithm; distances are metres unless a
 name ends in ``_km``; areas in ``_km2`` are km^2.
@@ -503,7 +521,7 @@ def _viterbi_blocks(
 
 
 def _compiled(py_func: Any, suffix: str, **options: Any) -> Any:
-    """``numba.njit(cache=True, **options)`` of a copy of ``py_func`` renamed with ``suffix``.
+    """``numba.njit(cache=True, nogil=True, **options)`` of a copy of ``py_func`` renamed with ``suffix``.
 
     Serial and parallel builds of one Python function must not share numba's on-disk cache
     entry (it is keyed by the function's qualified name and line, not by the options), or
@@ -514,14 +532,14 @@ def _compiled(py_func: Any, suffix: str, **options: Any) -> Any:
     )
     f.__qualname__ = py_func.__qualname__ + suffix
     f.__doc__ = py_func.__doc__
-    return numba.njit(cache=True, **options)(f)
+    return numba.njit(cache=True, nogil=True, **options)(f)
 
 
 _viterbi_parallel = _compiled(_viterbi_blocks, "_parallel", parallel=True)
 _viterbi_serial = _compiled(_viterbi_blocks, "_serial")
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _backtrack(last, back, blk, ptr, code):  # pragma: no cover - jit
     """Follow predecessor slots back from cell ``last`` at step T; ``(T + 1,)`` int64 path."""
     T = back.shape[0]
@@ -1398,7 +1416,8 @@ def _normalise_rows(block: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 #: the fused passes keep all T + 1 forward vectors and (for the Viterbi) score rows, 8 bytes
-#: each per cell and step: "auto" uses them up to this many ``(T + 1) * N`` entries (32 MiB)
+#: each per cell and step, and a list of the cells the Viterbi reached (4 bytes each at most):
+#: "auto" uses them up to this many ``(T + 1) * N`` entries (40 MB)
 FUSED_MAX_ENTRIES = 2_000_000
 #: each thread keeps the buffers of its last fused call up to this size for the next one
 #: (allocating fresh ones costs a page fault per 4 KiB: ~1 ms for the sample model at T = 100)
@@ -1426,7 +1445,7 @@ class _Workspace:
         self.rows, self.n = rows, n
         self.alphas = np.empty((rows, n), dtype=np.float64)
         self.scores = np.full((rows, n), -np.inf)
-        self.seen = np.empty(rows * n, dtype=np.int64)
+        self.seen = np.empty(rows * n, dtype=np.int32)
         self.seen_ptr = np.zeros(rows + 1, dtype=np.int64)
         self.win = np.empty((rows, 2), dtype=np.int64)
         self.beta = np.empty((2, n), dtype=np.float64)
