@@ -321,8 +321,11 @@ class Successors:
     w: NDArray[np.float64] = field(default_factory=lambda: np.empty((N_SYMBOLS, 0)))
 
 
-#: largest ``(9, E)`` weight table kept per record (:class:`Successors`)
+#: largest ``(9, E)`` weight table kept per record (:class:`Successors`,
+#: :meth:`CompassHMM.pull_weights`), and the most all tables of one :class:`CompassHMM` may hold
+#: (records past that budget run with the products formed in the kernels: same results)
 WEIGHT_TABLE_MAX_BYTES = 32 * 2**20
+WEIGHT_TABLES_TOTAL_BYTES = 256 * 2**20
 
 
 def _halo(ptr: NDArray[np.int64], code: NDArray[np.uint32]) -> int:
@@ -353,6 +356,8 @@ class CompassHMM:
         self._links: dict[tuple[int, str], Links] = {}
         self._succ: dict[int, Successors] = {}
         self._pull_w: dict[int, NDArray[np.float64]] = {}
+        self._table_bytes = 0  # held by the weight tables
+        self._lock = threading.Lock()
 
     @property
     def n(self) -> int:
@@ -378,11 +383,7 @@ class CompassHMM:
             exact = np.log(lk.p)
             logp = exact.astype(np.float32)
             err = float(np.abs(logp - exact).max(initial=0.0))
-            if N_SYMBOLS * 8 * lk.p.size <= WEIGHT_TABLE_MAX_BYTES:
-                sym = (lk.code >> np.uint32(SYM_SHIFT)).astype(np.intp)
-                w = np.ascontiguousarray(lk.p[None, :] * self.Qt[:, sym])
-            else:
-                w = np.empty((N_SYMBOLS, 0), dtype=np.float64)
+            w = self._weight_table(lk)
             self._succ[record] = Successors(
                 ptr=lk.ptr, code=lk.code, p=lk.p, logp=logp, logp_error=err, p_min=float(lk.p.min(initial=1.0)), w=w
             )
@@ -393,13 +394,18 @@ class CompassHMM:
         ``P_ij * Q[sym_ij, o]`` for reading o, as :class:`Successors` has by source; ``(9, 0)``
         above :data:`WEIGHT_TABLE_MAX_BYTES`. Cached."""
         if record not in self._pull_w:
-            lk = self.links(record, "dst")
-            if N_SYMBOLS * 8 * lk.p.size <= WEIGHT_TABLE_MAX_BYTES:
-                sym = (lk.code >> np.uint32(SYM_SHIFT)).astype(np.intp)
-                self._pull_w[record] = np.ascontiguousarray(lk.p[None, :] * self.Qt[:, sym])
-            else:
-                self._pull_w[record] = np.empty((N_SYMBOLS, 0), dtype=np.float64)
+            self._pull_w[record] = self._weight_table(self.links(record, "dst"))
         return self._pull_w[record]
+
+    def _weight_table(self, lk: Links) -> NDArray[np.float64]:
+        """``(9, E)`` ``P * Q[sym, o]`` of a structure, within the size limits (else ``(9, 0)``)."""
+        size = N_SYMBOLS * 8 * lk.p.size
+        with self._lock:
+            if size > WEIGHT_TABLE_MAX_BYTES or self._table_bytes + size > WEIGHT_TABLES_TOTAL_BYTES:
+                return np.empty((N_SYMBOLS, 0), dtype=np.float64)
+            self._table_bytes += size
+        sym = (lk.code >> np.uint32(SYM_SHIFT)).astype(np.intp)
+        return np.ascontiguousarray(lk.p[None, :] * self.Qt[:, sym])
 
     def step_records(self, n_steps: int, start_record: int = 0) -> NDArray[np.int64]:
         """``(n_steps,)`` record index of the matrix used for each interval (as

@@ -970,3 +970,25 @@ def test_fused_limit_and_weight_tables_fall_back(
     )
     with pytest.raises(ValueError, match="method"):
         forward_backward(hmm, obs, pi, method="fast")
+
+
+def test_weight_table_budget(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Tables stop at the per-model budget; records without them (and logs mixing records with
+    and without) give the same answers as with them."""
+    import driftloc.hmm as H
+
+    chain = random_chain(5, 3, 3, n_records=3, density=0.5)
+    rng = np.random.default_rng(5)
+    obs = rng.integers(0, 9, 12).astype(np.int8)
+    pi = rng.random(chain.n)
+    full = CompassHMM(chain)
+    refs = [forward_backward(full, obs, pi, start_record=r, marginals=True, method="fused") for r in range(3)]
+    one = 9 * 8 * full.successors(0).p.size  # one table of record 0
+    monkeypatch.setattr(H, "WEIGHT_TABLES_TOTAL_BYTES", one)
+    thin = CompassHMM(chain)
+    for r in range(3):
+        assert_same_posterior(forward_backward(thin, obs, pi, start_record=r, marginals=True, method="fused"), refs[r])
+    tables = [thin.successors(r).w.shape[1] > 0 for r in range(3)] + [
+        thin.pull_weights(r).shape[1] > 0 for r in range(3)
+    ]
+    assert sum(tables) == 1
