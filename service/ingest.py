@@ -28,6 +28,7 @@ import uuid
 from collections import OrderedDict
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
+from typing import Literal
 
 import numba
 import numpy as np
@@ -61,6 +62,7 @@ from service.registry import LoadedModel, ModelRegistry
 from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, end_time, log_path
 
 log = logging.getLogger(__name__)
+
 
 @dataclass(frozen=True)
 class IngestOptions:
@@ -120,8 +122,7 @@ def ingest_upload(
         principal = authenticate(session, api_key)
     authorize(principal, UPLOAD_ROLES, drifter_id=drifter_id)
     compass_log = parse_upload(raw, max_steps)
-    return ingest_log(session, registry, drifter_id, compass_log,
-                      raw=raw.decode("utf-8", "replace"), options=options)
+    return ingest_log(session, registry, drifter_id, compass_log, raw=raw.decode("utf-8", "replace"), options=options)
 
 
 def check_times(compass_log: CompassLog, max_future_s: float | None = None) -> None:
@@ -161,9 +162,7 @@ def ingest_log(
     token = uuid.uuid4().hex
     row = _store_received(session, drifter_id, compass_log, raw, digest, token, options.lease_s)
     if row is not None:
-        return IngestResult(
-            process_log(session, registry, row, compass_log, token, options=options), False
-        )
+        return IngestResult(process_log(session, registry, row, compass_log, token, options=options), False)
     return _resume(session, registry, drifter_id, compass_log, digest, options)
 
 
@@ -172,22 +171,36 @@ def _lease_until(lease_s: float) -> datetime:
 
 
 def _store_received(
-    session: Session, drifter_id: str, compass_log: CompassLog, raw: str | None, digest: str,
-    token: str, lease_s: float,
+    session: Session,
+    drifter_id: str,
+    compass_log: CompassLog,
+    raw: str | None,
+    digest: str,
+    token: str,
+    lease_s: float,
 ) -> Log | None:
     """Insert the log as ``received`` holding the lease ``token``; ``None`` if it exists."""
     now = utcnow()
     session.execute(
-        dialect_insert(session, Drifter).values(id=drifter_id, created_at=now)
+        dialect_insert(session, Drifter)
+        .values(id=drifter_id, created_at=now)
         .on_conflict_do_nothing(index_elements=[Drifter.id])
     )
     row = Log(
-        drifter_id=drifter_id, log_id=compass_log.log_id, content_sha256=digest,
-        raw=raw if raw is not None else compass_log.model_dump_json(), received_at=now,
-        start_time=compass_log.start_time, interval_s=compass_log.interval_s,
-        depth_m=compass_log.depth_m, n_steps=compass_log.n_steps,
-        start_lat=compass_log.start.lat, start_lon=compass_log.start.lon,
-        status=LogStatus.received, lease_token=token, lease_until=_lease_until(lease_s),
+        drifter_id=drifter_id,
+        log_id=compass_log.log_id,
+        content_sha256=digest,
+        raw=raw if raw is not None else compass_log.model_dump_json(),
+        received_at=now,
+        start_time=compass_log.start_time,
+        interval_s=compass_log.interval_s,
+        depth_m=compass_log.depth_m,
+        n_steps=compass_log.n_steps,
+        start_lat=compass_log.start.lat,
+        start_lon=compass_log.start.lon,
+        status=LogStatus.received,
+        lease_token=token,
+        lease_until=_lease_until(lease_s),
     )
     session.add(row)
     try:
@@ -199,8 +212,12 @@ def _store_received(
 
 
 def _resume(
-    session: Session, registry: ModelRegistry, drifter_id: str, compass_log: CompassLog,
-    digest: str, options: IngestOptions,
+    session: Session,
+    registry: ModelRegistry,
+    drifter_id: str,
+    compass_log: CompassLog,
+    digest: str,
+    options: IngestOptions,
 ) -> IngestResult:
     """A re-upload: replay the stored outcome, take over an abandoned or unmatched log, or
     wait for the request processing it."""
@@ -208,7 +225,8 @@ def _resume(
     delay = options.poll_s
     while True:
         row = session.scalars(
-            select(Log).where(Log.drifter_id == drifter_id, Log.log_id == compass_log.log_id)
+            select(Log)
+            .where(Log.drifter_id == drifter_id, Log.log_id == compass_log.log_id)
             .execution_options(populate_existing=True)
         ).one()
         session.commit()
@@ -224,14 +242,13 @@ def _resume(
             raise StoredProblem(row.problem)
         token = claim(session, row, options.lease_s)
         if token is not None:
-            return IngestResult(
-                process_log(session, registry, row, compass_log, token, options=options), False
-            )
+            return IngestResult(process_log(session, registry, row, compass_log, token, options=options), False)
         if time.monotonic() >= deadline:
             raise LogInProgress(
                 f"log {compass_log.log_id!r} of drifter {drifter_id!r} is being processed by "
                 "another request; retry shortly",
-                headers={"Retry-After": "1"}, log_url=log_path(drifter_id, compass_log.log_id),
+                headers={"Retry-After": "1"},
+                log_url=log_path(drifter_id, compass_log.log_id),
             )
         time.sleep(delay)
         delay = min(2 * delay, 0.2)
@@ -292,7 +309,10 @@ def claim(session: Session, row: Log, lease_s: float) -> str | None:
 
 
 def reprocess_log(
-    session: Session, registry: ModelRegistry, row: Log, *,
+    session: Session,
+    registry: ModelRegistry,
+    row: Log,
+    *,
     options: IngestOptions = IngestOptions(),
 ) -> LogOut | None:
     """Process a stored ``unmatched`` log (e.g. after a model covering it was registered) or a
@@ -305,16 +325,44 @@ def reprocess_log(
     return process_log(session, registry, row, log, token, options=options)
 
 
+ReprocessOutcome = Literal["done", "unmatched", "failed", "busy"]
+
+
+def reprocess_outcome(
+    session: Session, registry: ModelRegistry, row: Log, *, options: IngestOptions, context: str
+) -> ReprocessOutcome:
+    """:func:`reprocess_log` for sweeps over many stored logs: what became of ``row`` instead of
+    an exception (``busy``: held by another request, or not processable now)."""
+    try:
+        out = reprocess_log(session, registry, row, options=options)
+    except NoMatchingModel:
+        return "unmatched"
+    except LogRejected:
+        return "failed"
+    except ServiceError as exc:
+        log.warning("%s log %s/%s: %s", context, row.drifter_id, row.log_id, exc.detail)
+        return "busy"
+    return "busy" if out is None else "done"
+
+
 def process_log(
-    session: Session, registry: ModelRegistry, row: Log, compass_log: CompassLog, token: str,
-    *, options: IngestOptions = IngestOptions(),
+    session: Session,
+    registry: ModelRegistry,
+    row: Log,
+    compass_log: CompassLog,
+    token: str,
+    *,
+    options: IngestOptions = IngestOptions(),
 ) -> LogOut:
     """Match, localize and store the result of a stored log whose lease ``token`` we hold."""
     record: ModelRecord | None = None
     try:
         record = registry.pick(
-            session, lon=compass_log.start.lon, lat=compass_log.start.lat,
-            depth=compass_log.depth_m, when=compass_log.start_time,
+            session,
+            lon=compass_log.start.lon,
+            lat=compass_log.start.lat,
+            depth=compass_log.depth_m,
+            when=compass_log.start_time,
         )
         session.commit()
         loaded = registry.load(record)
@@ -354,21 +402,23 @@ def _flip(session: Session, row: Log, token: str, **values: object) -> None:
         raise LogInProgress(
             f"log {row.log_id!r} of drifter {row.drifter_id!r} was taken over by another "
             "request (its lease expired); retry shortly",
-            headers={"Retry-After": "1"}, log_url=log_path(row.drifter_id, row.log_id),
+            headers={"Retry-After": "1"},
+            log_url=log_path(row.drifter_id, row.log_id),
         )
     for key, value in values.items():
         set_committed_value(row, key, value)
 
 
-def _store_problem(
-    session: Session, row: Log, token: str, exc: ServiceError, record: ModelRecord | None
-) -> None:
+def _store_problem(session: Session, row: Log, token: str, exc: ServiceError, record: ModelRecord | None) -> None:
     problem, _ = problem_for(exc)
     _flip(
-        session, row, token,
+        session,
+        row,
+        token,
         status=LogStatus.unmatched if isinstance(exc, NoMatchingModel) else LogStatus.failed,
         problem=problem.model_dump(mode="json", exclude_none=True),
-        model_id=record.id if record is not None else None, log_probability=None,
+        model_id=record.id if record is not None else None,
+        log_probability=None,
     )
     session.commit()
 
@@ -377,14 +427,12 @@ def _release(session: Session, row: Log, token: str) -> None:
     """Give the lease back after an unexpected error so a retry can process the log now."""
     try:
         session.execute(
-            update(Log).where(Log.id == row.id, Log.lease_token == token)
-            .values(lease_token=None, lease_until=None)
+            update(Log).where(Log.id == row.id, Log.lease_token == token).values(lease_token=None, lease_until=None)
         )
         session.commit()
     except Exception:  # the database may be what failed: this process may take it over again
         ABANDONED.add(token)
-        log.warning("could not release the lease of log %s/%s", row.drifter_id, row.log_id,
-                    exc_info=True)
+        log.warning("could not release the lease of log %s/%s", row.drifter_id, row.log_id, exc_info=True)
         with contextlib.suppress(Exception):
             session.rollback()
 
@@ -394,7 +442,11 @@ def _utc_list(times: np.ndarray) -> list[datetime]:
 
 
 def _store_track(
-    session: Session, row: Log, token: str, record: ModelRecord, loaded: LoadedModel,
+    session: Session,
+    row: Log,
+    token: str,
+    record: ModelRecord,
+    loaded: LoadedModel,
     track: Track,
 ) -> LogOut:
     times = _utc_list(track.times)
@@ -402,32 +454,54 @@ def _store_track(
     cells, post = track.cells.tolist(), track.posterior.tolist()
     area = track.credible_area_km2.tolist()
     points = [
-        {"log_pk": row.id, "seq": i, "time": times[i], "lat": lat[i], "lon": lon[i],
-         "cell": cells[i], "posterior": post[i], "credible_area_km2": area[i]}
+        {
+            "log_pk": row.id,
+            "seq": i,
+            "time": times[i],
+            "lat": lat[i],
+            "lon": lon[i],
+            "cell": cells[i],
+            "posterior": post[i],
+            "credible_area_km2": area[i],
+        }
         for i in range(len(cells))
     ]
     groups = loaded.model.groups
     last_cell = cells[-1]
     absorption = (
-        dict(zip(track.attractor_labels or (), np.asarray(track.absorption).ravel().tolist(),
-                 strict=True))
-        if track.absorption is not None else {}
+        dict(zip(track.attractor_labels or (), np.asarray(track.absorption).ravel().tolist(), strict=True))
+        if track.absorption is not None
+        else {}
     )
     region = RegionOut(
-        label=track.final_region or groups.label_of(last_cell), kind=groups.kind_of(last_cell),
-        cell=last_cell, absorption=absorption,
+        label=track.final_region or groups.label_of(last_cell),
+        kind=groups.kind_of(last_cell),
+        cell=last_cell,
+        absorption=absorption,
     )
-    _flip(session, row, token, status=LogStatus.done, model_id=record.id, problem=None,
-          log_probability=float(track.log_probability))
+    _flip(
+        session,
+        row,
+        token,
+        status=LogStatus.done,
+        model_id=record.id,
+        problem=None,
+        log_probability=float(track.log_probability),
+    )
     session.execute(insert(TrackPoint.__table__), points)  # Core executemany: no ORM bulk step
     session.execute(insert(Region).values(log_pk=row.id, **region.model_dump()))
     session.execute(
         update(Drifter)
-        .where(Drifter.id == row.drifter_id,
-               or_(Drifter.last_time.is_(None), Drifter.last_time <= times[-1]))
-        .values(last_time=times[-1], last_lat=lat[-1], last_lon=lon[-1], last_cell=last_cell,
-                last_region_label=region.label, last_region_kind=region.kind,
-                last_log_id=row.log_id)
+        .where(Drifter.id == row.drifter_id, or_(Drifter.last_time.is_(None), Drifter.last_time <= times[-1]))
+        .values(
+            last_time=times[-1],
+            last_lat=lat[-1],
+            last_lon=lon[-1],
+            last_cell=last_cell,
+            last_region_label=region.label,
+            last_region_kind=region.kind,
+            last_log_id=row.log_id,
+        )
     )
     session.commit()
     last = PointOut(**{k: points[-1][k] for k in PointOut.model_fields})

@@ -34,8 +34,8 @@ from driftloc.build import build_model, default_name
 from driftloc.errors import DriftlocError
 from service.db import utcnow
 from service.deps import Services
-from service.errors import InvalidInput, LogRejected, NoMatchingModel, ServiceError
-from service.ingest import IngestOptions, reprocess_log
+from service.errors import InvalidInput, ServiceError
+from service.ingest import IngestOptions, reprocess_outcome
 from service.job_schemas import RebuildRequest
 from service.jobs import enqueue
 from service.models import Job, Log, LogStatus, ModelRecord, ModelStatus
@@ -363,20 +363,8 @@ def reprocess_unmatched(
         session.commit()
         for row in rows:
             last = row.id
-            try:
-                out = reprocess_log(session, registry, row, options=options)
-            except NoMatchingModel:
-                counts.unmatched += 1
-            except LogRejected:
-                counts.failed += 1
-            except ServiceError as exc:
-                log.warning("reprocessing log %s/%s: %s", row.drifter_id, row.log_id, exc.detail)
-                counts.busy += 1
-            else:
-                if out is None:
-                    counts.busy += 1
-                else:
-                    counts.done += 1
+            outcome = reprocess_outcome(session, registry, row, options=options, context="reprocessing")
+            setattr(counts, outcome, getattr(counts, outcome) + 1)
     session.commit()
     return counts
 

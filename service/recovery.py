@@ -19,8 +19,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.errors import LogRejected, NoMatchingModel, ServiceError
-from service.ingest import IngestOptions, reprocess_log, takeable
+from service.ingest import IngestOptions, reprocess_outcome, takeable
 from service.models import Log, LogStatus
 from service.registry import ModelRegistry
 
@@ -58,20 +57,9 @@ def recover(
         while rows := stranded(session, after_id=last, limit=batch):
             for row in rows:
                 last = row.id
-                try:
-                    out = reprocess_log(session, registry, row, options=options)
-                except NoMatchingModel:
-                    counts.unmatched += 1
-                except LogRejected:
-                    counts.failed += 1
-                except ServiceError as exc:
-                    log.warning("recovering log %s/%s: %s", row.drifter_id, row.log_id, exc.detail)
-                    counts.skipped += 1
-                else:
-                    if out is None:
-                        counts.skipped += 1
-                    else:
-                        counts.done += 1
+                outcome = reprocess_outcome(session, registry, row, options=options, context="recovering")
+                field = "skipped" if outcome == "busy" else outcome
+                setattr(counts, field, getattr(counts, field) + 1)
     return counts
 
 
