@@ -21,6 +21,9 @@ over the same logs after a warm-up:
 * ``against``: with ``--against REV``, ``localize`` of ``driftloc/hmm.py`` at that revision
   (loaded from git into a scratch module, same model and logs).
 
+The cases take turns in blocks of 10 calls, so the load of the shared machine weighs on them
+alike.
+
 Each call is timed in wall-clock and in CPU time of the calling thread (the kernels run on it);
 the machine is shared, so the load average before and after is reported and CPU time is the
 steadier figure. ``threads``: the same calls spread over 1 and 2 threads of one process (the
@@ -28,8 +31,8 @@ kernels release the GIL), as calls per second.
 
 Prints a table, then as its LAST line one JSON object: ``localize_ms`` (median wall ms of the
 default), ``localize_cpu_ms``, the other cases' medians, ``ratio_vs_checkpointed`` and
-``ratio_vs_viterbi`` (their median / ``localize_ms``), ``ratio_vs_against`` with ``--against``,
-and ``threads``.
+``ratio_vs_viterbi`` (their median / ``localize_ms``; ``cpu_ratio_*`` the same in CPU time),
+``ratio_vs_against`` with ``--against``, and ``threads``.
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ from driftloc.simulate import simulate_chain
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "driftloc" / "data" / "WCOFS_subset.nc"
+#: calls of one case in a row before the next case's turn
+BLOCK = 10
 
 
 def sample_model() -> tuple[Any, Groups, CompassHMM]:
@@ -71,21 +76,33 @@ def make_logs(chain: Any, n: int, steps: int, seed: int) -> list[CompassLog]:
     return [simulate_chain(chain, int(rng.integers(chain.n)), steps, rng).to_log(f"bench-{i}") for i in range(n)]
 
 
-def timed(fn: Callable[[CompassLog], Any], logs: list[CompassLog], calls: int) -> dict[str, float]:
-    """Median, p90 wall ms and median thread-CPU ms of ``calls`` calls cycling over ``logs``."""
-    wall, cpu = [], []
-    for k in range(calls):
-        log = logs[k % len(logs)]
-        c0, w0 = time.thread_time(), time.perf_counter()
-        fn(log)
-        wall.append(time.perf_counter() - w0)
-        cpu.append(time.thread_time() - c0)
-    w = 1000.0 * np.array(wall)
-    return {
-        "median_ms": float(np.median(w)),
-        "p90_ms": float(np.percentile(w, 90)),
-        "cpu_ms": float(1000.0 * np.median(cpu)),
-    }
+def timed(
+    cases: dict[str, Callable[[CompassLog], Any]], logs: list[CompassLog], calls: int
+) -> dict[str, dict[str, float]]:
+    """Median, p90 wall ms and median thread-CPU ms of ``calls`` calls of each case cycling over
+    ``logs``; the cases take turns in blocks of :data:`BLOCK` calls, so a change of load on the
+    shared machine affects them alike while each block runs with its own data in cache (as
+    back-to-back uploads would)."""
+    names = list(cases)
+    wall: dict[str, list[float]] = {nm: [] for nm in names}
+    cpu: dict[str, list[float]] = {nm: [] for nm in names}
+    for k0 in range(0, calls, BLOCK):
+        for nm in names:
+            for k in range(k0, min(k0 + BLOCK, calls)):
+                log = logs[k % len(logs)]
+                c0, w0 = time.thread_time(), time.perf_counter()
+                cases[nm](log)
+                wall[nm].append(time.perf_counter() - w0)
+                cpu[nm].append(time.thread_time() - c0)
+    out = {}
+    for nm in names:
+        w = 1000.0 * np.array(wall[nm])
+        out[nm] = {
+            "median_ms": float(np.median(w)),
+            "p90_ms": float(np.percentile(w, 90)),
+            "cpu_ms": float(1000.0 * np.median(cpu[nm])),
+        }
+    return out
 
 
 def threaded(fn: Callable[[CompassLog], Any], logs: list[CompassLog], calls: int, workers: int) -> float:
@@ -161,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         assert np.array_equal(a.credible_cells, b.credible_cells)
         assert np.allclose(a.posterior, b.posterior, rtol=1e-12, atol=0.0)
 
-    results = {name: timed(fn, logs, calls) for name, fn in cases.items()}
+    results = timed(cases, logs, calls)
     rate1 = threaded(run_default, logs, calls, 1)
     rate2 = threaded(run_default, logs, calls, 2)
     load_after = os.getloadavg()
@@ -172,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"{'case':<14}{'median ms':>12}{'p90 ms':>10}{'CPU ms':>10}{'x default':>11}")
     base = results["localize"]["median_ms"]
+    base_cpu = results["localize"]["cpu_ms"]
     for name, r in results.items():
         print(
             f"{name:<14}{r['median_ms']:>12.3f}{r['p90_ms']:>10.3f}{r['cpu_ms']:>10.3f}{r['median_ms'] / base:>11.2f}"
@@ -190,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
         "viterbi_ms": round(results["viterbi"]["median_ms"], 3),
         "ratio_vs_checkpointed": round(results["checkpointed"]["median_ms"] / base, 2),
         "ratio_vs_viterbi": round(results["viterbi"]["median_ms"] / base, 2),
+        "cpu_ratio_vs_checkpointed": round(results["checkpointed"]["cpu_ms"] / base_cpu, 2),
+        "cpu_ratio_vs_viterbi": round(results["viterbi"]["cpu_ms"] / base_cpu, 2),
         "cells": int(chain.n),
         "steps": args.steps,
         "calls": calls,
@@ -205,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         out["against_ms"] = round(results["against"]["median_ms"], 3)
         out["against_cpu_ms"] = round(results["against"]["cpu_ms"], 3)
         out["ratio_vs_against"] = round(results["against"]["median_ms"] / base, 2)
+        out["cpu_ratio_vs_against"] = round(results["against"]["cpu_ms"] / base_cpu, 2)
     print(json.dumps(out))
     return 0
 
