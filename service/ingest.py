@@ -1,5 +1,6 @@
-"""The one ingest path for compass logs: every gateway (HTTP now, zenoh next) calls
-:func:`ingest_log`.
+"""The one ingest path for compass logs: every gateway (HTTP, zenoh) calls :func:`ingest_upload`,
+which authorizes the caller (a drifter key for its own drifter, or an admin key), parses the bytes
+and hands the log to :func:`ingest_log`.
 
 Steps, each in its own short transaction so no lock is held while localizing:
 
@@ -15,6 +16,11 @@ stored result (``done``) or the stored problem (``failed``); an ``unmatched`` lo
 and one whose lease expired (its process died) is taken over. Other content under the same id is
 a :class:`~service.errors.LogConflict`. The lease is a random token: only its holder may write the
 result, so a log is processed into one stored result even under concurrent duplicates.
+
+Crash safety: a log left ``received`` by a request that died (the process was killed, or the
+database went away so the lease could not be given back) is processed by the next upload of it or
+by :mod:`service.recovery`'s sweep once its lease expired; a lease this process had to abandon
+(:data:`ABANDONED`) may be taken over at once.
 """
 
 from __future__ import annotations
@@ -66,7 +72,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class IngestOptions:
-    """Timing of the idempotency protocol (see the module docstring)."""
+    """Timing of the idempotency protocol (see the module docstring) and the log limits."""
 
     lease_s: float = 60.0
     inflight_wait_s: float = 20.0
