@@ -35,7 +35,11 @@ class Services:
     keys: KeyStore
 
 
-def get_services(request: Request) -> Services:
+# The dependencies that only look at the request are ``async def``: FastAPI runs a plain ``def``
+# dependency in a worker thread, a thread hop per dependency per request.
+
+
+async def get_services(request: Request) -> Services:
     return request.app.state.services  # type: ignore[no-any-return]
 
 
@@ -59,7 +63,7 @@ bearer_scheme = HTTPBearer(
 )
 
 
-def get_principal(request: Request) -> Principal:
+async def get_principal(request: Request) -> Principal:
     """The caller, authenticated by :class:`service.auth.AuthMiddleware` (401 if it did not)."""
     principal = getattr(request.state, "principal", None)
     if not isinstance(principal, Principal):
@@ -78,7 +82,7 @@ def require(*roles: KeyRole | str) -> Callable[..., Principal]:
         raise ValueError("require() needs at least one role")
     allowed = tuple(KeyRole(r) for r in roles)
 
-    def _check(
+    async def _check(
         request: Request,
         principal: PrincipalDep,
         _: Annotated[HTTPAuthorizationCredentials | None, Security(bearer_scheme)],

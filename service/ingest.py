@@ -39,7 +39,8 @@ from typing import Literal
 import numba
 import numpy as np
 from pydantic import ValidationError
-from sqlalchemy import insert, or_, select, update
+from sqlalchemy import bindparam, insert, or_, select, update
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
@@ -49,7 +50,7 @@ from driftloc.errors import ImpossibleLogError, LogError
 from driftloc.hmm import Track, localize
 from driftloc.log import CompassLog
 from service.auth import UPLOAD_ROLES, Principal, authorize, missing_key
-from service.db import dialect_insert, utcnow
+from service.db import utcnow
 from service.errors import (
     InvalidRequest,
     LogConflict,
@@ -63,9 +64,10 @@ from service.errors import (
 )
 from service.fleet import log_outs
 from service.keys import authenticate
-from service.models import Drifter, Log, LogStatus, ModelRecord, Region, TrackPoint
+from service.models import Drifter, Log, LogStatus, ModelRecord, Region
 from service.registry import LoadedModel, ModelRegistry
 from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, end_time, log_path
+from service.tracks import write_track
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +87,23 @@ class IngestOptions:
 class IngestResult:
     log: LogOut
     replayed: bool  #: the stored result of an earlier upload of the same log
+
+
+# Statements of the upload path, built once: a request only binds its values (building and
+# hashing a statement per request cost more than running it). The SET clause of an update is
+# the bound keys that name columns; parameters of the WHERE clause start with ``b_``.
+_LOGS = Log.__table__
+_DRIFTERS = Drifter.__table__
+_ADD_DRIFTER = {
+    "sqlite": sqlite.insert(_DRIFTERS).on_conflict_do_nothing(index_elements=["id"]),
+    "postgresql": postgresql.insert(_DRIFTERS).on_conflict_do_nothing(index_elements=["id"]),
+}
+_FLIP = update(_LOGS).where(_LOGS.c.id == bindparam("b_id"), _LOGS.c.lease_token == bindparam("b_token"))
+_ADD_REGION = insert(Region.__table__)
+_MOVE_DRIFTER = update(_DRIFTERS).where(
+    _DRIFTERS.c.id == bindparam("b_id"),
+    or_(_DRIFTERS.c.last_time.is_(None), _DRIFTERS.c.last_time <= bindparam("b_end")),
+)
 
 
 def content_hash(compass_log: CompassLog) -> str:
@@ -187,11 +206,8 @@ def _store_received(
 ) -> Log | None:
     """Insert the log as ``received`` holding the lease ``token``; ``None`` if it exists."""
     now = utcnow()
-    session.execute(
-        dialect_insert(session, Drifter)
-        .values(id=drifter_id, created_at=now)
-        .on_conflict_do_nothing(index_elements=[Drifter.id])
-    )
+    conn = session.connection()
+    conn.execute(_ADD_DRIFTER[conn.dialect.name], {"id": drifter_id, "created_at": now})
     row = Log(
         drifter_id=drifter_id,
         log_id=compass_log.log_id,
@@ -399,10 +415,7 @@ def _flip(session: Session, row: Log, token: str, **values: object) -> None:
     """Set the outcome columns if we still hold the lease (and release it); ``row`` then shows
     what was written."""
     values = {"lease_token": None, "lease_until": None, "processed_at": utcnow(), **values}
-    res = session.execute(
-        update(Log).where(Log.id == row.id, Log.lease_token == token).values(**values),
-        execution_options={"synchronize_session": False},
-    )
+    res = session.connection().execute(_FLIP, {"b_id": row.id, "b_token": token, **values})
     if res.rowcount != 1:
         session.rollback()
         raise LogInProgress(
@@ -455,25 +468,9 @@ def _store_track(
     loaded: LoadedModel,
     track: Track,
 ) -> LogOut:
-    times = _utc_list(track.times)
-    lat, lon = track.lat.tolist(), track.lon.tolist()
-    cells, post = track.cells.tolist(), track.posterior.tolist()
-    area = track.credible_area_km2.tolist()
-    points = [
-        {
-            "log_pk": row.id,
-            "seq": i,
-            "time": times[i],
-            "lat": lat[i],
-            "lon": lon[i],
-            "cell": cells[i],
-            "posterior": post[i],
-            "credible_area_km2": area[i],
-        }
-        for i in range(len(cells))
-    ]
+    end = _utc_list(track.times[-1:])[0]
     groups = loaded.model.groups
-    last_cell = cells[-1]
+    last_cell = int(track.cells[-1])
     absorption = (
         dict(zip(track.attractor_labels or (), np.asarray(track.absorption).ravel().tolist(), strict=True))
         if track.absorption is not None
@@ -494,21 +491,26 @@ def _store_track(
         problem=None,
         log_probability=float(track.log_probability),
     )
-    session.execute(insert(TrackPoint.__table__), points)  # Core executemany: no ORM bulk step
-    session.execute(insert(Region).values(log_pk=row.id, **region.model_dump()))
-    session.execute(
-        update(Drifter)
-        .where(Drifter.id == row.drifter_id, or_(Drifter.last_time.is_(None), Drifter.last_time <= times[-1]))
-        .values(
-            last_time=times[-1],
-            last_lat=lat[-1],
-            last_lon=lon[-1],
-            last_cell=last_cell,
-            last_region_label=region.label,
-            last_region_kind=region.kind,
-            last_log_id=row.log_id,
-        )
+    write_track(session, row.id, track)
+    conn = session.connection()
+    conn.execute(_ADD_REGION, {"log_pk": row.id, **region.model_dump()})
+    conn.execute(
+        _MOVE_DRIFTER,
+        {
+            "b_id": row.drifter_id,
+            "b_end": end,
+            "last_time": end,
+            "last_lat": float(track.lat[-1]),
+            "last_lon": float(track.lon[-1]),
+            "last_cell": last_cell,
+            "last_region_label": region.label,
+            "last_region_kind": region.kind,
+            "last_log_id": row.log_id,
+        },
     )
     session.commit()
-    last = PointOut(**{k: points[-1][k] for k in PointOut.model_fields})
+    last = PointOut(
+        time=end, lat=float(track.lat[-1]), lon=float(track.lon[-1]), cell=last_cell,
+        posterior=float(track.posterior[-1]), credible_area_km2=float(track.credible_area_km2[-1]),
+    )
     return LogOut.from_row(row, region=region, last=last)

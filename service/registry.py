@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
 from driftloc.errors import DriftlocError, ModelError
@@ -141,6 +141,14 @@ def _fmt(t: datetime | None) -> str:
     return "open" if t is None else t.isoformat().replace("+00:00", "Z")
 
 
+#: active models whose region contains a point (built once: it runs for every upload)
+_MODELS_AT = select(ModelRecord).where(
+    ModelRecord.status == ModelStatus.active,
+    ModelRecord.lon_min <= bindparam("b_lon"), ModelRecord.lon_max >= bindparam("b_lon"),
+    ModelRecord.lat_min <= bindparam("b_lat"), ModelRecord.lat_max >= bindparam("b_lat"),
+)
+
+
 class ModelRegistry:
     """Registration, lookup and choice of models; loading goes through the :class:`ModelCache`."""
 
@@ -202,13 +210,7 @@ class ModelRegistry:
         """The active model whose region contains (lon, lat), whose depth equals ``depth`` and
         whose valid window contains ``when`` (the newest such window, then the newest
         registration). Raises :class:`NoMatchingModel` naming what is missing."""
-        here = session.scalars(
-            select(ModelRecord).where(
-                ModelRecord.status == ModelStatus.active,
-                ModelRecord.lon_min <= lon, ModelRecord.lon_max >= lon,
-                ModelRecord.lat_min <= lat, ModelRecord.lat_max >= lat,
-            )
-        ).all()
+        here = session.scalars(_MODELS_AT, {"b_lon": lon, "b_lat": lat}).all()
         if not here:
             raise NoMatchingModel(
                 f"no registered model covers the start position (lat {lat}, lon {lon})",

@@ -1,5 +1,6 @@
-"""Stored tracks: read (one log, or stitched over all of a drifter's logs) and render as a
-GeoJSON trajectory (RFC 7946 Feature + OGC Moving Features ``datetimes``) or CSV."""
+"""Stored tracks: write a localized track's points, read them back (one log, or stitched over
+all of a drifter's logs) and render them as a GeoJSON trajectory (RFC 7946 Feature + OGC Moving
+Features ``datetimes``) or CSV."""
 
 from __future__ import annotations
 
@@ -11,10 +12,12 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Any
 
+import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 from starlette.responses import JSONResponse, Response
 
+from driftloc.hmm import Track
 from service.errors import NotAcceptable
 from service.models import Log, LogStatus, TrackPoint
 
@@ -37,6 +40,46 @@ class StoredPoint:
     posterior: float
     credible_area_km2: float
     log_id: str
+
+
+#: the columns of ``track_points`` in the order the bulk writers give them
+_WRITE_COLUMNS = ("log_pk", "seq", "time", "lat", "lon", "cell", "posterior", "credible_area_km2")
+
+
+def write_track(session: Session, log_pk: int, track: Track) -> None:
+    """Insert the T + 1 points of ``track`` as ``track_points`` of log ``log_pk`` in the
+    session's transaction (not committed).
+
+    One upload stores about a hundred points, so this is the hot path of the fleet service:
+    the rows go to the driver in one call (SQLite ``executemany``, PostgreSQL ``COPY``) instead
+    of through SQLAlchemy's per-row parameter processing. The values are what the ORM would
+    bind: times as UTC (SQLite: naive UTC text in SQLAlchemy's DATETIME format, which
+    :class:`service.db.UTCDateTime` reads back as aware UTC), floats at full precision
+    (``repr`` round-trips)."""
+    n = track.n_points
+    seq = range(n)
+    cells, lat, lon = track.cells.tolist(), track.lat.tolist(), track.lon.tolist()
+    post, area = track.posterior.tolist(), track.credible_area_km2.tolist()
+    times = np.datetime_as_string(track.times.astype("datetime64[us]"), unit="us")
+    conn = session.connection()
+    dialect = conn.dialect.name
+    raw = conn.connection.driver_connection
+    if dialect == "sqlite":
+        stamps = np.char.replace(times, "T", " ").tolist()
+        raw.executemany(
+            f"INSERT INTO track_points ({', '.join(_WRITE_COLUMNS)}) VALUES ({', '.join('?' * len(_WRITE_COLUMNS))})",
+            zip([log_pk] * n, seq, stamps, lat, lon, cells, post, area, strict=True),
+        )
+    elif dialect == "postgresql":
+        stamps = times.tolist()
+        text = "".join(
+            f"{log_pk}\t{i}\t{stamps[i]}+00\t{lat[i]!r}\t{lon[i]!r}\t{cells[i]}\t{post[i]!r}\t{area[i]!r}\n"
+            for i in seq
+        )
+        with raw.cursor() as cur, cur.copy(f"COPY track_points ({', '.join(_WRITE_COLUMNS)}) FROM STDIN") as copy:
+            copy.write(text)
+    else:
+        raise NotImplementedError(f"unsupported database backend {dialect!r}")
 
 
 _POINT_COLUMNS = (

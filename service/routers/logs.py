@@ -7,7 +7,6 @@ from typing import Annotated, Any
 
 import anyio
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
-from sqlalchemy.orm import Session
 
 from service import fleet, tracks
 from service.auth import Principal
@@ -30,9 +29,12 @@ _LOG_BODY: dict[str, Any] = {
 }
 
 
-def _ingest(services: Services, session: Session, principal: Principal, drifter_id: str, raw: bytes) -> IngestResult:
-    return ingest_upload(session, services.registry, drifter_id, raw, principal=principal,
-                         max_steps=services.settings.max_log_steps, options=services.ingest_options)
+def _ingest(services: Services, principal: Principal, drifter_id: str, raw: bytes) -> IngestResult:
+    """The upload's whole database work in one worker thread, its session included (a session
+    dependency would cost two more thread hops per upload)."""
+    with services.sessions() as session:
+        return ingest_upload(session, services.registry, drifter_id, raw, principal=principal,
+                             max_steps=services.settings.max_log_steps, options=services.ingest_options)
 
 
 @router.post(
@@ -53,9 +55,8 @@ def _ingest(services: Services, session: Session, principal: Principal, drifter_
     },
 )
 async def post_log(
-    drifter_id: DrifterIdPath, request: Request, response: Response, services: ServicesDep,
-    session: SessionDep, principal: PrincipalDep,
-) -> LogOut:
+    drifter_id: DrifterIdPath, request: Request, services: ServicesDep, principal: PrincipalDep,
+) -> Response:
     """Localize a compass log and store it with its track.
 
     The model is the one whose region contains ``start``, whose depth equals ``depth_m`` and
@@ -66,12 +67,13 @@ async def post_log(
     """
     raw = await request.body()
     result = await anyio.to_thread.run_sync(
-        partial(_ingest, services, session, principal, drifter_id, raw), limiter=services.limiter
+        partial(_ingest, services, principal, drifter_id, raw), limiter=services.limiter
     )
-    response.headers["Location"] = result.log.url
+    headers = {"Location": result.log.url}
     if result.replayed:
-        response.headers["Idempotent-Replayed"] = "true"
-    return result.log
+        headers["Idempotent-Replayed"] = "true"
+    # LogOut is validated already: serialized once here, not validated again as response_model
+    return Response(result.log.model_dump_json(), status_code=201, media_type="application/json", headers=headers)
 
 
 @router.get(
