@@ -109,6 +109,16 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
         session.close()
 
 
+@contextmanager
+def pinned_session(factory: sessionmaker[Session]) -> Iterator[Session]:
+    """A session whose transactions all run on one pooled connection, held for the block: one
+    checkout (and on PostgreSQL one liveness ping) per unit of work instead of one per
+    transaction. For work that commits several times in a row, like an upload."""
+    engine = factory.kw["bind"]
+    with engine.connect() as conn, factory(bind=conn) as session:
+        yield session
+
+
 def dialect_insert(session: Session, table: Any) -> Insert:
     """``INSERT`` for the session's backend, with ``on_conflict_do_nothing`` available."""
     name = session.get_bind().dialect.name

@@ -15,7 +15,8 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.auth import Principal, authorize, is_public, missing_key
-from service.ingest import IngestOptions
+from service.db import pinned_session
+from service.ingest import IngestOptions, IngestResult, ingest_upload
 from service.keys import KeyStore
 from service.models import KeyRole
 from service.registry import ModelRegistry
@@ -33,6 +34,19 @@ class Services:
     limiter: CapacityLimiter  #: bounds the worker threads running ingest
     ingest_options: IngestOptions
     keys: KeyStore
+
+    def upload(
+        self, drifter_id: str, raw: bytes, *, principal: Principal | None = None, api_key: str | None = None
+    ) -> IngestResult:
+        """:func:`service.ingest.ingest_upload` with this app's registry, limits and options, in
+        a session pinned to one connection: what every gateway calls (HTTP with the caller its
+        middleware authenticated, zenoh with the key the upload carried). Blocking: call it in
+        a worker thread."""
+        with pinned_session(self.sessions) as session:
+            return ingest_upload(
+                session, self.registry, drifter_id, raw, max_steps=self.settings.max_log_steps,
+                options=self.ingest_options, principal=principal, api_key=api_key,
+            )
 
 
 # The dependencies that only look at the request are ``async def``: FastAPI runs a plain ``def``

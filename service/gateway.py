@@ -33,7 +33,7 @@ from starlette.exceptions import HTTPException
 
 from service.deps import Services
 from service.errors import InvalidInput, InvalidRequest, ServiceError, problem_for
-from service.ingest import IngestResult, ingest_upload
+from service.ingest import IngestResult
 from service.schemas import LogOut
 from service.settings import Settings
 from service.zenoh_common import (
@@ -245,16 +245,7 @@ class Gateway:
         if len(payload) > limit:
             raise HTTPException(413, detail=f"request body larger than the limit of {limit} bytes")
         raw, api_key = split_upload(payload, attachment)
-        with self.services.sessions() as session:
-            return ingest_upload(
-                session,
-                self.services.registry,
-                drifter_id,
-                raw,
-                max_steps=self.services.settings.max_log_steps,
-                options=self.services.ingest_options,
-                api_key=api_key,
-            )
+        return self.services.upload(drifter_id, raw, api_key=api_key)
 
     def publish(self, out: LogOut) -> None:
         try:

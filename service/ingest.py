@@ -2,12 +2,13 @@
 which authorizes the caller (a drifter key for its own drifter, or an admin key), parses the bytes
 and hands the log to :func:`ingest_log`.
 
-Steps, each in its own short transaction so no lock is held while localizing:
+Steps, in two short transactions so no lock is held while localizing:
 
-1. store the raw log with status ``received`` and a lease (unique ``(drifter_id, log_id)``);
-2. choose the model (region contains the start fix, same depth, valid at the start time);
-3. localize with :func:`driftloc.hmm.localize` on the cached model;
-4. store track points, region and the drifter's last position in the transaction that flips the
+1. store the raw log with status ``received`` and a lease (unique ``(drifter_id, log_id)``), and
+   choose the model (region contains the start fix, same depth, valid at the start time);
+   commit;
+2. localize with :func:`driftloc.hmm.localize` on the cached model;
+3. store track points, region and the drifter's last position in the transaction that flips the
    status to ``done`` (or store the problem with ``unmatched`` / ``failed``).
 
 Idempotency: a second upload of the same ``(drifter_id, log_id)`` with the same content gets the
@@ -185,9 +186,10 @@ def ingest_log(
     check_times(compass_log, options.max_future_s)
     digest = content_hash(compass_log)
     token = uuid.uuid4().hex
-    row = _store_received(session, drifter_id, compass_log, raw, digest, token, options.lease_s)
-    if row is not None:
-        return IngestResult(process_log(session, registry, row, compass_log, token, options=options), False)
+    stored = _store_received(session, registry, drifter_id, compass_log, raw, digest, token, options.lease_s)
+    if stored is not None:
+        row, match = stored
+        return IngestResult(process_log(session, registry, row, compass_log, token, options=options, match=match), False)
     return _resume(session, registry, drifter_id, compass_log, digest, options)
 
 
@@ -195,16 +197,35 @@ def _lease_until(lease_s: float) -> datetime:
     return utcnow() + timedelta(seconds=lease_s)
 
 
+#: the model a log is for, or why there is none
+Match = ModelRecord | NoMatchingModel
+
+
+def _pick(session: Session, registry: ModelRegistry, compass_log: CompassLog) -> Match:
+    try:
+        return registry.pick(
+            session,
+            lon=compass_log.start.lon,
+            lat=compass_log.start.lat,
+            depth=compass_log.depth_m,
+            when=compass_log.start_time,
+        )
+    except NoMatchingModel as exc:
+        return exc
+
+
 def _store_received(
     session: Session,
+    registry: ModelRegistry,
     drifter_id: str,
     compass_log: CompassLog,
     raw: str | None,
     digest: str,
     token: str,
     lease_s: float,
-) -> Log | None:
-    """Insert the log as ``received`` holding the lease ``token``; ``None`` if it exists."""
+) -> tuple[Log, Match] | None:
+    """Insert the log as ``received`` holding the lease ``token`` and find its model in the same
+    transaction (one transaction less per upload); ``None`` if the log exists."""
     now = utcnow()
     conn = session.connection()
     conn.execute(_ADD_DRIFTER[conn.dialect.name], {"id": drifter_id, "created_at": now})
@@ -226,11 +247,13 @@ def _store_received(
     )
     session.add(row)
     try:
-        session.commit()
+        session.flush()
     except IntegrityError:
         session.rollback()
         return None
-    return row
+    match = _pick(session, registry, compass_log)
+    session.commit()
+    return row, match
 
 
 def _resume(
@@ -375,18 +398,18 @@ def process_log(
     token: str,
     *,
     options: IngestOptions = IngestOptions(),
+    match: Match | None = None,
 ) -> LogOut:
-    """Match, localize and store the result of a stored log whose lease ``token`` we hold."""
+    """Match (unless ``match`` says already), localize and store the result of a stored log
+    whose lease ``token`` we hold."""
     record: ModelRecord | None = None
     try:
-        record = registry.pick(
-            session,
-            lon=compass_log.start.lon,
-            lat=compass_log.start.lat,
-            depth=compass_log.depth_m,
-            when=compass_log.start_time,
-        )
-        session.commit()
+        if match is None:
+            match = _pick(session, registry, compass_log)
+            session.commit()
+        if isinstance(match, NoMatchingModel):
+            raise match
+        record = match
         loaded = registry.load(record)
         track = _localize(loaded, compass_log, options.numba_threads)
         return _store_track(session, row, token, record, loaded, track)

@@ -9,10 +9,8 @@ import anyio
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
 
 from service import fleet, tracks
-from service.auth import Principal
-from service.deps import PrincipalDep, Services, ServicesDep, SessionDep, require
+from service.deps import PrincipalDep, ServicesDep, SessionDep, require
 from service.errors import problem_responses
-from service.ingest import IngestResult, ingest_upload
 from service.pagination import page
 from service.routers.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, LogIdPath
 from service.schemas import LogDetail, LogOut, Page, TrackFeature
@@ -27,14 +25,6 @@ _LOG_BODY: dict[str, Any] = {
         "content": {"application/json": {"schema": {"$ref": "#/components/schemas/CompassLog"}}},
     }
 }
-
-
-def _ingest(services: Services, principal: Principal, drifter_id: str, raw: bytes) -> IngestResult:
-    """The upload's whole database work in one worker thread, its session included (a session
-    dependency would cost two more thread hops per upload)."""
-    with services.sessions() as session:
-        return ingest_upload(session, services.registry, drifter_id, raw, principal=principal,
-                             max_steps=services.settings.max_log_steps, options=services.ingest_options)
 
 
 @router.post(
@@ -67,7 +57,7 @@ async def post_log(
     """
     raw = await request.body()
     result = await anyio.to_thread.run_sync(
-        partial(_ingest, services, principal, drifter_id, raw), limiter=services.limiter
+        partial(services.upload, drifter_id, raw, principal=principal), limiter=services.limiter
     )
     headers = {"Location": result.log.url}
     if result.replayed:

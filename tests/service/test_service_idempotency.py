@@ -97,8 +97,9 @@ def _stuck(app, drifter_id: str, log, lease_s: float) -> None:
     """A log stored as received by a request that then vanished (its lease runs lease_s)."""
     from service.ingest import _store_received, content_hash
 
-    with app.state.services.sessions() as s:
-        assert _store_received(s, drifter_id, log, None, content_hash(log), "dead", lease_s)
+    services = app.state.services
+    with services.sessions() as s:
+        assert _store_received(s, services.registry, drifter_id, log, None, content_hash(log), "dead", lease_s)
 
 
 async def test_log_abandoned_by_a_dead_request_is_taken_over(app, client, drifter_id, make_log):

@@ -194,16 +194,16 @@ async def test_no_matching_model_is_an_error_reply_and_the_log_is_stored_unmatch
 async def test_api_key_from_the_attachment_or_the_envelope_reaches_ingest(
     monkeypatch, drifter, drifter_id, make_log, drifter_key, key
 ):
-    import service.gateway as gateway_module
+    import service.deps as deps_module
 
     seen: list[str | None] = []
-    real = gateway_module.ingest_upload
+    real = deps_module.ingest_upload
 
     def spy(*args: Any, api_key: str | None = None, **kwargs: Any):
         seen.append(api_key)
         return real(*args, api_key=api_key, **kwargs)
 
-    monkeypatch.setattr(gateway_module, "ingest_upload", spy)
+    monkeypatch.setattr(deps_module, "ingest_upload", spy)
     bare = make_log(97, steps=4).model_dump_json().encode()
     out = drifter.send(drifter_id, bare, api_key=f"Bearer {key}", timeout_s=WAIT_S)
     assert out.summary["status"] == "done"
