@@ -7,7 +7,7 @@ For each database the script creates a fresh database (a temp SQLite file, or a 
 PostgreSQL database dropped afterwards), migrates it, registers the shipped sample's model (built
 once into a temp directory), creates one drifter API key per drifter, starts ``driftloc-service
 serve`` as a uvicorn subprocess on 127.0.0.1 (loopback only) at a free port and waits for
-``/readyz``. C concurrent clients (one asyncio loop, httpx, keep-alive) then post distinct
+``/readyz``. C concurrent clients (one asyncio loop, aiohttp, keep-alive) then post distinct
 simulated 100-step logs (``driftloc.simulate``: the sample model's own chain, start
 2024-10-17T06:00Z) spread over 50 drifters, each with its drifter's key; every answer other than
 201 counts as an error.
@@ -50,7 +50,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-import httpx
+import aiohttp
 import numpy as np
 
 from service.localserver import LocalService, running_service, scratch_database
@@ -115,9 +115,8 @@ async def load(base: str, work: Iterator[Upload], keys: dict[str, str], clients:
     latencies: list[float] = []
     errors = 0
     deadline = time.perf_counter() + seconds
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
 
-    async def client(http: httpx.AsyncClient) -> None:
+    async def client(http: aiohttp.ClientSession) -> None:
         nonlocal errors
         for drifter, payload in work:  # one event loop: the clients share the iterator safely
             if time.perf_counter() >= deadline:
@@ -125,14 +124,18 @@ async def load(base: str, work: Iterator[Upload], keys: dict[str, str], clients:
             headers = {"Content-Type": "application/json", "Authorization": f"Bearer {keys[drifter]}"}
             t0 = time.perf_counter()
             try:
-                r = await http.post(f"/drifters/{drifter}/logs", content=payload, headers=headers)
-                ok = r.status_code == 201
-            except httpx.HTTPError:
+                async with http.post(f"{base}/drifters/{drifter}/logs", data=payload, headers=headers) as r:
+                    await r.read()
+                    ok = r.status == 201
+            except (aiohttp.ClientError, TimeoutError):
                 ok = False
             latencies.append(time.perf_counter() - t0)
             errors += not ok
 
-    async with httpx.AsyncClient(base_url=base, limits=limits, timeout=60.0) as http:
+    # aiohttp (C HTTP parser): the load generator shares the machine's cores with the server, so
+    # the cheaper its requests, the more of the machine measures the service
+    connector = aiohttp.TCPConnector(limit=clients)
+    async with aiohttp.ClientSession(connector=connector, timeout=aiohttp.ClientTimeout(total=60.0)) as http:
         t0 = time.perf_counter()
         await asyncio.gather(*(client(http) for _ in range(clients)))
         wall = time.perf_counter() - t0

@@ -100,6 +100,7 @@ _ADD_DRIFTER = {
     "postgresql": postgresql.insert(_DRIFTERS).on_conflict_do_nothing(index_elements=["id"]),
 }
 _FLIP = update(_LOGS).where(_LOGS.c.id == bindparam("b_id"), _LOGS.c.lease_token == bindparam("b_token"))
+_ADD_LOG = insert(_LOGS).returning(_LOGS.c.id)
 _ADD_REGION = insert(Region.__table__)
 _MOVE_DRIFTER = update(_DRIFTERS).where(
     _DRIFTERS.c.id == bindparam("b_id"),
@@ -229,28 +230,28 @@ def _store_received(
     now = utcnow()
     conn = session.connection()
     conn.execute(_ADD_DRIFTER[conn.dialect.name], {"id": drifter_id, "created_at": now})
-    row = Log(
-        drifter_id=drifter_id,
-        log_id=compass_log.log_id,
-        content_sha256=digest,
-        raw=raw if raw is not None else compass_log.model_dump_json(),
-        received_at=now,
-        start_time=compass_log.start_time,
-        interval_s=compass_log.interval_s,
-        depth_m=compass_log.depth_m,
-        n_steps=compass_log.n_steps,
-        start_lat=compass_log.start.lat,
-        start_lon=compass_log.start.lon,
-        status=LogStatus.received,
-        lease_token=token,
-        lease_until=_lease_until(lease_s),
-    )
-    session.add(row)
+    values = {
+        "drifter_id": drifter_id,
+        "log_id": compass_log.log_id,
+        "content_sha256": digest,
+        "raw": raw if raw is not None else compass_log.model_dump_json(),
+        "received_at": now,
+        "start_time": compass_log.start_time,
+        "interval_s": compass_log.interval_s,
+        "depth_m": compass_log.depth_m,
+        "n_steps": compass_log.n_steps,
+        "start_lat": compass_log.start.lat,
+        "start_lon": compass_log.start.lon,
+        "status": LogStatus.received,
+        "lease_token": token,
+        "lease_until": _lease_until(lease_s),
+    }
     try:
-        session.flush()
+        log_pk = conn.execute(_ADD_LOG, values).scalar_one()
     except IntegrityError:
         session.rollback()
         return None
+    row = Log(id=log_pk, **values)  # not in the session: the writes below are Core statements
     match = _pick(session, registry, compass_log)
     session.commit()
     return row, match
