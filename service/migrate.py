@@ -8,7 +8,17 @@ from alembic import command
 from alembic.config import Config
 from sqlalchemy.engine import Engine
 
-MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+
+
+def _migrations_dir() -> Path:
+    """The Alembic directory: ``migrations/`` next to the package in a checkout (and an editable
+    install), ``service/migrations`` in a wheel install (see ``pyproject.toml``)."""
+    checkout = Path(__file__).resolve().parent.parent / "migrations"
+    installed = Path(__file__).resolve().parent / "migrations"
+    return checkout if (checkout / "env.py").is_file() else installed
+
+
+MIGRATIONS_DIR = _migrations_dir()
 
 
 def alembic_config() -> Config:
