@@ -963,31 +963,103 @@ def _credible_count(row, lo, hi, level, area, total, vmax, m, top, pos):  # prag
     return count, a
 
 
+#: :func:`_summarise` picks up to this many of the largest values of a marginal one by one
+#: (the sample's 90 % regions hold ~5 cells) before it sorts (:func:`_credible_count`)
+CRED_PICK = 24
+
+
 @numba.njit(cache=True, nogil=True)
 def _summarise(
     t, row, lo, hi, scale, area, level, map_cells, map_prob, cred_n, cred_area, top, pos
 ):  # pragma: no cover - jit
     """Divide ``row[lo:hi]`` by ``scale`` (the marginal's sum; 1 for a normalised one; zero
     outside the window) and store its per-step summaries: MAP cell (lowest id among ties, as
-    ``np.argmax``), its probability, the credible region's size and area."""
-    total = 0.0
-    best = -1.0
-    arg = 0
+    ``np.argmax``), its probability, the credible region's size and area.
+
+    After the division (its own loop, vectorised) one pass takes the sum, the number of positive
+    values and the largest (four partial sums and maxima: no chain of dependent additions),
+    and another collects the values within :data:`_CRED_STEP` of the largest. From these the
+    largest is picked one at a time (lowest cell first among ties: the stable order of
+    :func:`credible_region`), so the running sum is exactly the start of the fully sorted
+    cumulative sum; the first pick is the MAP cell. When that sum crosses the level within
+    :data:`CRED_PICK` picks, clearing the threshold on both sides by more than any rounding of
+    the total can move it (the margins of :func:`_credible_count`: the order in which the total
+    is summed does not matter), that is the region, its area summed in the same order;
+    otherwise :func:`_credible_count` answers. ``top``/``pos`` ``(N,)`` scratch."""
+    if scale != 1.0:  # x / 1 is x: skipped for normalised rows
+        for k in range(np.uint64(lo), np.uint64(hi)):
+            row[k] = row[k] / scale
+    s0 = s1 = s2 = s3 = 0.0
+    x0 = x1 = x2 = x3 = 0.0
     m = 0
-    for k in range(np.uint64(lo), np.uint64(hi)):
-        v = row[k] / scale
-        row[k] = v
-        total += v
-        m += 1 if v > 0.0 else 0
-        if v > best:
-            best = v
-            arg = np.int64(k)
+    k = np.uint64(lo)
+    stop = np.uint64(hi)
+    while k + np.uint64(4) <= stop:
+        v0 = row[k]
+        v1 = row[k + np.uint64(1)]
+        v2 = row[k + np.uint64(2)]
+        v3 = row[k + np.uint64(3)]
+        s0 += v0
+        s1 += v1
+        s2 += v2
+        s3 += v3
+        x0 = v0 if v0 > x0 else x0
+        x1 = v1 if v1 > x1 else x1
+        x2 = v2 if v2 > x2 else x2
+        x3 = v3 if v3 > x3 else x3
+        m += (1 if v0 > 0.0 else 0) + (1 if v1 > 0.0 else 0) + (1 if v2 > 0.0 else 0) + (1 if v3 > 0.0 else 0)
+        k += np.uint64(4)
+    while k < stop:
+        v0 = row[k]
+        s0 += v0
+        x0 = v0 if v0 > x0 else x0
+        m += 1 if v0 > 0.0 else 0
+        k += np.uint64(1)
+    total = (s0 + s1) + (s2 + s3)
+    vmax = max(max(x0, x1), max(x2, x3))
     if m == 0:
+        map_cells[t] = 0
+        map_prob[t] = 0.0
+        cred_n[t] = 0
+        cred_area[t] = 0.0
+        return
+    cut = vmax * _CRED_STEP
+    q = 0
+    for k in range(np.uint64(lo), np.uint64(hi)):  # candidates, in cell order (branch-free)
+        v = row[k]
+        top[q] = v
+        pos[q] = k
+        q += 1 if (v >= cut and v > 0.0) else 0
+    tol = 4.0 * (m + 2) * _EPS * total
+    thr = level * total * (1.0 - 1e-12)
+    run = 0.0
+    a = 0.0
+    count = 0
+    for r in range(min(q, CRED_PICK)):
         arg = 0
-        best = 0.0
-    map_cells[t] = arg
-    map_prob[t] = best
-    cnt, a = _credible_count(row, lo, hi, level, area, total, best, m, top, pos)
+        best = -1.0
+        for u in range(q):  # the first largest left: lowest cell among ties
+            gt = top[u] > best
+            best = top[u] if gt else best
+            arg = u if gt else arg
+        if r == 0:
+            map_cells[t] = pos[arg]
+            map_prob[t] = best
+            if m <= CRED_SORT_MAX:
+                break
+        top[arg] = -1.0  # picked
+        prev = run
+        run += best
+        a += area[pos[arg]]
+        if run >= thr:
+            if run - thr > tol and thr - prev > tol:
+                count = r + 1
+            break
+    if count > 0:
+        cred_n[t] = count
+        cred_area[t] = a
+        return
+    cnt, a = _credible_count(row, lo, hi, level, area, total, vmax, m, top, pos)
     cred_n[t] = cnt
     cred_area[t] = a
 
@@ -1490,7 +1562,7 @@ _MIN_TRUSTED_POSTERIOR = 1e-250
 #: one, so no product underflowed on the way
 _MIN_TRUSTED_PRODUCT = 1e-290
 #: first threshold tried when the greedy path's bound is lower (most paths clear it)
-_THETA_FIRST = 1e-6
+_THETA_FIRST = 1e-2
 
 
 def _fused(
