@@ -641,20 +641,21 @@ _SHIFT = np.uint32(SYM_SHIFT)
 
 
 #: a forward step pulls into every cell of its window (by destination) unless the live
-#: sources have fewer than this fraction of the window's entries: then it pushes from them
+#: sources are fewer than this fraction of the window's cells: then it pushes from them
 _PUSH_FRACTION = 0.6
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _push_forward(
-    obs, blk, ptr, code, p, qt, w, ptr_d, code_d, w_d, alphas, win, scales, act
+    obs, blk, ptr, code, p, qt, w, ptr_d, code_d, w_d, alphas, win, scales, act, halo
 ):  # pragma: no cover - jit
     """Scaled forward recursion over all T + 1 stored vectors.
 
     ``alphas`` ``(T + 1, N)``: row 0 holds the normalised start on entry; row t + 1 receives
     the normalised alpha_{t+1} (the whole row: a reused buffer is fine), ``scales[t]`` its
     pre-normalisation sum, ``win[t + 1] = [lo, hi)`` the cells that can hold mass (the
-    successors of the cells holding mass at t). ``act`` ``(N,)`` scratch.
+    successors of the cells holding mass at t). ``act`` ``(N,)`` scratch; ``halo`` at least
+    ``max |src - dst|`` over the by-source entries (bounds the search for the window).
 
     A step either pushes each live cell's mass to its successors (by-source structure ``ptr``,
     ``code``, weight table ``w``) or, once the live cells fill most of the window, pulls into
@@ -686,16 +687,23 @@ def _push_forward(
         nxt = alphas[t + 1]
         b = blk[t]
         pb = ptr[b]
+        # the window: a source's successors lie within halo ids of it, so the lowest can
+        # only come from the live cells below (lowest live) + 2 halo, the highest likewise
         lo = n
         hi = 0
-        out = 0
         for k in range(m):  # destinations ascend within a source
             i = np.uint64(act[k])
+            if np.int64(i) - halo >= lo:
+                break
             e0 = pb[i]
-            e1 = pb[i + np.uint64(1)]
-            if e1 > e0:
-                out += e1 - e0
+            if pb[i + np.uint64(1)] > e0:
                 lo = min(lo, np.int64(code[e0] & _MASK))
+        for k in range(m - 1, -1, -1):
+            i = np.uint64(act[k])
+            if np.int64(i) + halo + 1 <= hi:
+                break
+            e1 = pb[i + np.uint64(1)]
+            if e1 > pb[i]:
                 hi = max(hi, np.int64(code[e1 - 1] & _MASK) + 1)
         hi = max(hi, lo)
         win[t + 1, 0] = lo
@@ -704,7 +712,7 @@ def _push_forward(
         nxt[hi:] = 0.0
         pd = ptr_d[b]
         total = 0.0
-        if can_pull and out >= _PUSH_FRACTION * (pd[hi] - pd[lo]):
+        if can_pull and m >= _PUSH_FRACTION * (hi - lo):
             wr = w_d[obs[t]]
             for j in range(np.uint64(lo), np.uint64(hi)):
                 acc = 0.0
@@ -739,10 +747,10 @@ def _push_forward(
         for j in range(np.uint64(lo), np.uint64(hi)):
             x = nxt[j] * inv
             nxt[j] = x
-            if x > 0.0:
-                act[m] = j
-                m += 1
-                low = min(low, x)
+            act[m] = j  # kept when positive (branch-free)
+            pos = x > 0.0
+            m += 1 if pos else 0
+            low = x if (pos and x < low) else low
     return -1, low
 
 
@@ -1608,7 +1616,8 @@ def _fused(
     alphas = np.zeros((T + 1, n), dtype=np.float64) if marginals else ws.alphas
     alphas[0] = pi
     scales = np.empty(T, dtype=np.float64)
-    fdead, low = _push_forward(obs, blk, ptr, code, p, hmm.Qt, w, ptr_d, code_d, w_d, alphas, win, scales, ws.act)
+    halo = max(hmm.links(r, "src").halo for r in used)
+    fdead, low = _push_forward(obs, blk, ptr, code, p, hmm.Qt, w, ptr_d, code_d, w_d, alphas, win, scales, ws.act, halo)
     vit = _Restricted(hmm, obs, pi, end, used, blk, ptr, code, p, logp, alphas, ws) if do_viterbi else None
     if fdead >= 0:
         if vit is not None:  # the Viterbi's error comes first (as viterbi() before forward_backward())
