@@ -511,6 +511,54 @@ def test_credible_summary_equals_sorting(seed: int, level: float, shape: str, n:
     assert count == reg.size
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    level=st.sampled_from([0.05, 0.5, 0.9, 0.99, 1.0]),
+    shape=st.sampled_from(["exp", "peaked", "ties", "few", "flat", "plateau"]),
+    n=st.sampled_from([3, 33, 40, 300]),
+    scaled=st.booleans(),
+)
+def test_summarise_equals_sorting_in_a_window(seed: int, level: float, shape: str, n: int, scaled: bool) -> None:
+    """The per-step summaries of a window of a row (picking the largest values one by one, or
+    sorting when they do not reach the level) are those of sorting it: the MAP cell (lowest id
+    among ties) and its value, the size of :func:`credible_region`, the area summed in that
+    order (the same bits), and the row divided by the scale (the same bits)."""
+    from driftloc.hmm import _summarise
+
+    rng = np.random.default_rng(seed)
+    g = {
+        "exp": rng.exponential(1.0, n),
+        "peaked": np.exp(-rng.random(n) * 200.0),
+        "ties": rng.integers(1, 4, n).astype(float) * (rng.random(n) < 0.7),
+        "few": np.where(rng.random(n) < 0.05, rng.random(n), 1e-30 * rng.random(n)),
+        "flat": np.ones(n),
+        "plateau": np.where(rng.random(n) < 0.2, 1.0, rng.random(n) * 1e-3),
+    }[shape]
+    lo = int(rng.integers(0, max(1, n // 4)))
+    hi = int(rng.integers(lo + 1, n + 1))
+    scale = float(rng.uniform(0.5, 3.0)) * g[lo:hi].sum() if scaled else 1.0
+    if not scaled and g[lo:hi].sum() > 0:
+        g = g / g[lo:hi].sum()
+    area = rng.uniform(1.0, 20.0, n)
+    row = g.copy()
+    out = (np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64), np.zeros(1))
+    top, pos = np.empty(n), np.empty(n, np.int64)
+    _summarise(0, row, lo, hi, scale, area, level, *out, top, pos)
+    want = g[lo:hi] / scale if scaled else g[lo:hi]
+    np.testing.assert_array_equal(row[lo:hi], want)
+    if not np.any(want > 0):
+        assert (out[0][0], out[1][0], out[2][0], out[3][0]) == (0, 0.0, 0, 0.0)
+        return
+    assert out[0][0] == lo + int(np.argmax(want)) and out[1][0] == want.max()
+    reg = credible_region(want, level)
+    assert out[2][0] == reg.size
+    a = 0.0
+    for c in reg:  # decreasing value, lowest cell first among ties
+        a += area[lo + c]
+    assert out[3][0] == a
+
+
 # ---------------------------------------------------------------------------------------------
 # the real sample
 # ---------------------------------------------------------------------------------------------
@@ -896,6 +944,50 @@ def test_fused_localize_on_the_sample(wcofs: tuple[Chain, Groups, CompassHMM], m
         assert fused.log_likelihood == pytest.approx(plain.log_likelihood, rel=1e-12)
         assert fused.regions == plain.regions
     assert any(t > 0 for t in thetas)
+
+
+def test_fused_forward_windows_are_the_successor_hull(
+    wcofs: tuple[Chain, Groups, CompassHMM], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each forward step's window is exactly [lowest, highest + 1) of the successors of the cells
+    holding mass (the search stops within halo ids of the ends), on the sample and random chains."""
+    import driftloc.hmm as H
+
+    seen: list[tuple[Any, ...]] = []
+    real = H._push_forward
+
+    def spy(*args: Any) -> Any:
+        res = real(*args)
+        seen.append(args[:4] + (args[10].copy(), args[11].copy()))  # before the backward pass
+        return res
+
+    monkeypatch.setattr(H, "_push_forward", spy)
+    chain, _, hmm = wcofs
+    cases = []
+    for k, ring in enumerate([0, 1, 3]):
+        path, obs = simulate(chain, [700, 20, 1500][k], 25, seed=40 + k)
+        g = chain.grid
+        pi = start_distribution(g, float(g.lon[path[0]]), float(g.lat[path[0]]), "neighbourhood", ring=ring)
+        cases.append((hmm, obs, pi))
+    for seed in range(6):
+        small = random_chain(seed, 3, 4, n_records=2, density=0.3)
+        rng = np.random.default_rng(seed)
+        cases.append((CompassHMM(small), rng.integers(0, 9, 12).astype(np.int8), np.eye(small.n)[seed % small.n]))
+    for model, obs, pi in cases:
+        seen.clear()
+        try:
+            forward_backward(model, obs, pi, method="fused", start_record=0)
+        except ImpossibleLogError:
+            continue
+        _, blk, ptr, code, alphas, win = seen[0]
+        n = alphas.shape[1]
+        for t in range(obs.size):
+            live = np.flatnonzero(alphas[t, win[t, 0] : win[t, 1]] > 0) + win[t, 0]
+            succ = np.concatenate(
+                [code[ptr[blk[t], i] : ptr[blk[t], i + 1]] & np.uint32(H.CELL_MASK) for i in live] + [np.zeros(0)]
+            )
+            lo, hi = (int(succ.min()), int(succ.max()) + 1) if succ.size else (n, n)
+            assert (win[t + 1, 0], win[t + 1, 1]) == (lo, hi)
 
 
 def test_fused_impossible_logs_raise_like_viterbi() -> None:
