@@ -76,8 +76,10 @@ factors give the log-likelihood), in one of two ways (``method=``, same results)
     ``(9, E)`` tables of ``P_ij Q[sym_ij, o]`` (<= 32 MiB) spare the products.
 
 Per-step summaries (marginal of a given path's cell, MAP cell, smallest credible region and
-its area) are computed in the kernels without sorting every cell (:func:`_credible_count`); the
-dense ``(T + 1, N)`` float32 marginals are returned only on request.
+its area) are computed in the kernels without sorting every cell: the few largest values are
+picked one by one (:func:`_summarise`), else only those near the top are sorted
+(:func:`_credible_count`); the dense ``(T + 1, N)`` float32 marginals are returned only on
+request.
 
 All kernels release the GIL (``nogil``): threads of one process localize concurrently, each on
 its own buffers. The parallel kernels use numba's threading layer (OpenMP here, thread-safe);
@@ -936,17 +938,18 @@ def _credible_top(row, lo, hi, level, area, cut, total, top, pos):  # pragma: no
 @numba.njit(cache=True, nogil=True)
 def _credible_count(row, lo, hi, level, area, total, vmax, m, top, pos):  # pragma: no cover - jit
     """Size and area of the smallest set of cells holding ``level`` of the mass of
-    ``row[lo:hi]`` (``m`` positive values summing to ``total`` in cell order, the largest
-    ``vmax``; zeros elsewhere) without sorting the whole support: the same answer as
+    ``row[lo:hi]`` (``m`` positive values summing to ``total``, added in any order, the
+    largest ``vmax``; zeros elsewhere) without sorting the whole support: the same answer as
     :func:`credible_region`.
 
     A branch-free pass sums the values above a cut (the largest value times
     :data:`_CRED_STEP`, lowered by that factor until the values above it hold the level of the
     mass with room to spare); only those are sorted, and their cumulative sum in sorted order is
     exactly the start of the full sorted sum. The one difference from sorting everything is the
-    total that sets the threshold (summed in cell order here, in sorted order there): the
-    answer is kept only when the cumulative sums around the crossing clear the threshold by more
-    than that rounding (``4 (m + 2) eps`` of the total); otherwise the whole support is sorted.
+    total that sets the threshold (summed in another order here, in sorted order there; any
+    order of m terms rounds by less than ``2 (m - 1) eps`` of it): the answer is kept only when
+    the cumulative sums around the crossing clear the threshold by more than that rounding
+    (``4 (m + 2) eps`` of the total); otherwise the whole support is sorted.
     """
     if m == 0:
         return 0, 0.0
