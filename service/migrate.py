@@ -9,7 +9,6 @@ from alembic.config import Config
 from sqlalchemy.engine import Engine
 
 
-
 def _migrations_dir() -> Path:
     """The Alembic directory: ``migrations/`` next to the package in a checkout (and an editable
     install), ``service/migrations`` in a wheel install (see ``pyproject.toml``)."""

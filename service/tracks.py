@@ -71,11 +71,10 @@ def write_track(session: Session, log_pk: int, track: Track) -> None:
             zip([log_pk] * n, seq, stamps, lat, lon, cells, post, area, strict=True),
         )
     elif dialect == "postgresql":
-        stamps = times.tolist()
-        text = "".join(
-            f"{log_pk}\t{i}\t{stamps[i]}+00\t{lat[i]!r}\t{lon[i]!r}\t{cells[i]}\t{post[i]!r}\t{area[i]!r}\n"
-            for i in seq
-        )
+        stamps = [f"{t}+00" for t in times.tolist()]
+        columns = ([str(log_pk)] * n, map(str, seq), stamps, map(repr, lat), map(repr, lon), map(str, cells),
+                   map(repr, post), map(repr, area))
+        text = "".join(f"{line}\n" for line in map("\t".join, zip(*columns, strict=True)))
         with raw.cursor() as cur, cur.copy(f"COPY track_points ({', '.join(_WRITE_COLUMNS)}) FROM STDIN") as copy:
             copy.write(text)
     else:
