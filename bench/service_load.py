@@ -23,6 +23,7 @@ Prints one line per database, then as its LAST line one JSON object::
 
     {"sqlite": {"uploads_per_s", "p50_ms", "p99_ms", "errors", "uploads", "clients", "workers",
                 "seconds", "server_cpu_ms_per_upload", "client_cpu_ms_per_upload"
+                [, PostgreSQL: "database_cpu_ms_per_upload"]
                 [, soak: "soak_s", "error_rate", "rss_mb_start", "rss_mb_warm", "rss_mb_end",
                    "rss_mb_max", "rss_growth_mb", "rss_slope_mb_per_min", "rss_samples"]},
      "postgresql": {...}}
@@ -30,7 +31,9 @@ Prints one line per database, then as its LAST line one JSON object::
 Latency is measured at the client, from sending the request to reading the whole response.
 Clients and server share the machine; the CPU time the server processes (all workers) and the
 client spent per upload shows what the figures would be without other load: on C idle cores the
-ceiling is about ``C * 1000 / (server + client CPU ms)`` uploads/s. Target: >= 200 uploads/s
+ceiling is about ``C * 1000 / (server + client CPU ms)`` uploads/s. On PostgreSQL the backends
+serving the run's database share the machine too: ``database_cpu_ms_per_upload`` (their CPU
+time over the run, read from /proc) belongs in that sum. Target: >= 200 uploads/s
 and p99 < 250 ms.
 """
 
@@ -197,6 +200,36 @@ async def soak(
     return result
 
 
+def backend_cpu_seconds(url: str) -> float | None:
+    """CPU seconds used so far by the PostgreSQL backends serving database ``url`` (the server
+    runs on this machine: its processes are in /proc); ``None`` for SQLite or when unreadable.
+    Backends live as long as the pooled connections, so the difference over a run is the
+    database's share of the machine."""
+    if not url.startswith("postgresql"):
+        return None
+    from sqlalchemy import create_engine, make_url, text
+    from sqlalchemy.pool import NullPool
+
+    name = make_url(url).database
+    engine = create_engine(url, poolclass=NullPool)
+    try:
+        with engine.connect() as conn:
+            pids = conn.execute(
+                text("SELECT pid FROM pg_stat_activity WHERE datname = :d AND pid <> pg_backend_pid()"), {"d": name}
+            ).scalars().all()
+    finally:
+        engine.dispose()
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return None
+        total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
 def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dict[str, Any]]) -> dict[str, Any]:
     server_url = args.pg_url if kind == "postgresql" else None
     with (
@@ -215,18 +248,21 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
             assert urlsplit(service.base_url).hostname == "127.0.0.1"  # loopback only
             # not counted: connection set-up and each worker's first requests
             asyncio.run(load(service.base_url, uploads(docs[: args.clients]), keys, args.clients, 30.0))
-            server0, client0 = service.cpu_seconds(), time.process_time()
+            server0, client0, db0 = service.cpu_seconds(), time.process_time(), backend_cpu_seconds(url)
             if args.soak:
                 result = asyncio.run(soak(service, docs, keys, args))
             else:
                 timed = uploads(docs[args.clients :])
                 result = asyncio.run(load(service.base_url, timed, keys, args.clients, args.cap))
             server_cpu, client_cpu = service.cpu_seconds() - server0, time.process_time() - client0
+            db1 = backend_cpu_seconds(url)
     done = max(result["uploads"], 1)
     result.update(
         server_cpu_ms_per_upload=round(1000 * server_cpu / done, 1),
         client_cpu_ms_per_upload=round(1000 * client_cpu / done, 1),
     )
+    if db0 is not None and db1 is not None:
+        result["database_cpu_ms_per_upload"] = round(1000 * (db1 - db0) / done, 1)
     result.update(clients=args.clients, workers=args.workers)
     return result
 
@@ -238,6 +274,8 @@ def describe(kind: str, r: dict[str, Any], args: argparse.Namespace) -> str:
         f"{args.workers} workers); CPU per upload: server {r['server_cpu_ms_per_upload']} ms, "
         f"client {r['client_cpu_ms_per_upload']} ms"
     )
+    if "database_cpu_ms_per_upload" in r:
+        line += f", database {r['database_cpu_ms_per_upload']} ms"
     if args.soak:
         line += (
             f"; server RSS {r['rss_mb_start']} MB, warm {r['rss_mb_warm']} -> {r['rss_mb_end']} MB (max {r['rss_mb_max']}, "
