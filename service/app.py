@@ -38,7 +38,7 @@ def make_services(settings: Settings) -> Services:
         engine=engine,
         sessions=sessions,
         registry=ModelRegistry(settings.model_dir, ModelCache(settings.model_cache_size)),
-        limiter=anyio.CapacityLimiter(settings.ingest_threads),
+        limiter=anyio.CapacityLimiter(settings.localize_threads),
         ingest_options=IngestOptions(
             lease_s=settings.lease_s, inflight_wait_s=settings.inflight_wait_s,
             numba_threads=settings.numba_threads, max_future_s=settings.max_future_s,

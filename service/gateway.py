@@ -122,7 +122,7 @@ class Gateway:
         self.services = services
         self.session = session
         self.gateway_id = gateway_id or settings.gateway_id or default_gateway_id()
-        self._threads = threads or settings.ingest_threads
+        self._threads = threads or settings.localize_threads
         self._slots = threading.BoundedSemaphore(max_pending or settings.gateway_max_pending)
         self._pool: ThreadPoolExecutor | None = None
         self._declared: list[Any] = []  # keep every entity referenced for the session's life

@@ -34,9 +34,8 @@ class Settings(BaseSettings):
         "resolve against it, and the sample model is built here",
     )
     workers: int = Field(1, ge=1, description="uvicorn worker processes for `serve`")
-    localize_threads: int | None = Field(
-        None, ge=1, description="threads per process running ingest (Viterbi + database writes); "
-        "default 2 on SQLite, 4 on PostgreSQL (see ingest_threads)"
+    localize_threads: int = Field(
+        4, ge=1, description="threads per process running ingest (Viterbi + database writes)"
     )
     numba_threads: int = Field(
         1, ge=1, description="numba threads per localization (parallelism comes from "
@@ -146,17 +145,6 @@ class Settings(BaseSettings):
     @property
     def should_bootstrap(self) -> bool:
         return self.is_sqlite if self.bootstrap_sample is None else self.bootstrap_sample
-
-    @property
-    def ingest_threads(self) -> int:
-        """``localize_threads``, or by database: on SQLite two threads keep a core busy while one
-        waits for the write lock, and more only queue inside the process (bench/service_load.py,
-        three interleaved pairs: p99 144-155 ms with 2 against 211-267 ms with 4, same rate); on
-        PostgreSQL every statement is a round trip and a commit waits for the WAL flush, and 4
-        did more (128-161 uploads/s against 124-141 with 2)."""
-        if self.localize_threads is not None:
-            return self.localize_threads
-        return 2 if self.is_sqlite else 4
 
     @property
     def should_bootstrap_admin_key(self) -> bool:
