@@ -67,7 +67,7 @@ def write_track(session: Session, log_pk: int, track: Track) -> None:
     if dialect == "sqlite":
         stamps = np.char.replace(times, "T", " ").tolist()
         raw.executemany(
-            f"INSERT INTO track_points ({', '.join(_WRITE_COLUMNS)}) VALUES ({', '.join('?' * len(_WRITE_COLUMNS))})",
+            f"INSERT INTO {TrackPoint.__tablename__} ({', '.join(_WRITE_COLUMNS)}) VALUES ({', '.join('?' * len(_WRITE_COLUMNS))})",
             zip([log_pk] * n, seq, stamps, lat, lon, cells, post, area, strict=True),
         )
     elif dialect == "postgresql":
@@ -75,7 +75,7 @@ def write_track(session: Session, log_pk: int, track: Track) -> None:
         columns = ([str(log_pk)] * n, map(str, seq), stamps, map(repr, lat), map(repr, lon), map(str, cells),
                    map(repr, post), map(repr, area))
         text = "".join(f"{line}\n" for line in map("\t".join, zip(*columns, strict=True)))
-        with raw.cursor() as cur, cur.copy(f"COPY track_points ({', '.join(_WRITE_COLUMNS)}) FROM STDIN") as copy:
+        with raw.cursor() as cur, cur.copy(f"COPY {TrackPoint.__tablename__} ({', '.join(_WRITE_COLUMNS)}) FROM STDIN") as copy:
             copy.write(text)
     else:
         raise NotImplementedError(f"unsupported database backend {dialect!r}")
