@@ -56,7 +56,7 @@ from urllib.parse import urlsplit
 import aiohttp
 import numpy as np
 
-from service.localserver import LocalService, running_service, scratch_database
+from service.localserver import LocalService, process_cpu_seconds, running_service, scratch_database
 
 START = datetime(2024, 10, 17, 6, 0, tzinfo=UTC)
 DRIFTERS = 50
@@ -219,15 +219,8 @@ def backend_cpu_seconds(url: str) -> float | None:
             ).scalars().all()
     finally:
         engine.dispose()
-    tick = os.sysconf("SC_CLK_TCK")
-    total = 0.0
-    for pid in pids:
-        try:
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            return None
-        total += (int(fields[11]) + int(fields[12])) / tick
-    return total
+    times = [process_cpu_seconds(pid) for pid in pids]
+    return None if None in times else sum(t for t in times if t is not None)
 
 
 def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dict[str, Any]]) -> dict[str, Any]:

@@ -153,11 +153,13 @@ def pinned_session(factory: sessionmaker[Session]) -> Iterator[Session]:
         yield session
 
 
+#: the ``INSERT`` constructor of each supported backend (with ``on_conflict_do_nothing``)
+DIALECT_INSERTS = {"postgresql": postgresql.insert, "sqlite": sqlite.insert}
+
+
 def dialect_insert(session: Session, table: Any) -> Insert:
     """``INSERT`` for the session's backend, with ``on_conflict_do_nothing`` available."""
     name = session.get_bind().dialect.name
-    if name == "postgresql":
-        return postgresql.insert(table)
-    if name == "sqlite":
-        return sqlite.insert(table)
-    raise NotImplementedError(f"unsupported database backend {name!r}")
+    if name not in DIALECT_INSERTS:
+        raise NotImplementedError(f"unsupported database backend {name!r}")
+    return DIALECT_INSERTS[name](table)

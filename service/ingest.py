@@ -41,7 +41,6 @@ import numba
 import numpy as np
 from pydantic import ValidationError
 from sqlalchemy import bindparam, insert, or_, select, update
-from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
@@ -51,7 +50,7 @@ from driftloc.errors import ImpossibleLogError, LogError
 from driftloc.hmm import Track, localize
 from driftloc.log import CompassLog
 from service.auth import UPLOAD_ROLES, Principal, authorize, missing_key
-from service.db import utcnow
+from service.db import DIALECT_INSERTS, utcnow
 from service.errors import (
     InvalidRequest,
     LogConflict,
@@ -96,8 +95,7 @@ class IngestResult:
 _LOGS = Log.__table__
 _DRIFTERS = Drifter.__table__
 _ADD_DRIFTER = {
-    "sqlite": sqlite.insert(_DRIFTERS).on_conflict_do_nothing(index_elements=["id"]),
-    "postgresql": postgresql.insert(_DRIFTERS).on_conflict_do_nothing(index_elements=["id"]),
+    name: dialect(_DRIFTERS).on_conflict_do_nothing(index_elements=["id"]) for name, dialect in DIALECT_INSERTS.items()
 }
 _FLIP = update(_LOGS).where(_LOGS.c.id == bindparam("b_id"), _LOGS.c.lease_token == bindparam("b_token"))
 _ADD_LOG = insert(_LOGS).returning(_LOGS.c.id)
@@ -480,8 +478,8 @@ def _release(session: Session, row: Log, token: str) -> None:
             session.rollback()
 
 
-def _utc_list(times: np.ndarray) -> list[datetime]:
-    return [t.replace(tzinfo=UTC) for t in times.astype("datetime64[us]").tolist()]
+def _utc(t: np.datetime64) -> datetime:
+    return t.astype("datetime64[us]").item().replace(tzinfo=UTC)
 
 
 def _store_track(
@@ -492,18 +490,20 @@ def _store_track(
     loaded: LoadedModel,
     track: Track,
 ) -> LogOut:
-    end = _utc_list(track.times[-1:])[0]
+    last = PointOut(
+        time=_utc(track.times[-1]), lat=float(track.lat[-1]), lon=float(track.lon[-1]), cell=int(track.cells[-1]),
+        posterior=float(track.posterior[-1]), credible_area_km2=float(track.credible_area_km2[-1]),
+    )
     groups = loaded.model.groups
-    last_cell = int(track.cells[-1])
     absorption = (
         dict(zip(track.attractor_labels or (), np.asarray(track.absorption).ravel().tolist(), strict=True))
         if track.absorption is not None
         else {}
     )
     region = RegionOut(
-        label=track.final_region or groups.label_of(last_cell),
-        kind=groups.kind_of(last_cell),
-        cell=last_cell,
+        label=track.final_region or groups.label_of(last.cell),
+        kind=groups.kind_of(last.cell),
+        cell=last.cell,
         absorption=absorption,
     )
     _flip(
@@ -522,19 +522,15 @@ def _store_track(
         _MOVE_DRIFTER,
         {
             "b_id": row.drifter_id,
-            "b_end": end,
-            "last_time": end,
-            "last_lat": float(track.lat[-1]),
-            "last_lon": float(track.lon[-1]),
-            "last_cell": last_cell,
+            "b_end": last.time,
+            "last_time": last.time,
+            "last_lat": last.lat,
+            "last_lon": last.lon,
+            "last_cell": last.cell,
             "last_region_label": region.label,
             "last_region_kind": region.kind,
             "last_log_id": row.log_id,
         },
     )
     session.commit()
-    last = PointOut(
-        time=end, lat=float(track.lat[-1]), lon=float(track.lon[-1]), cell=last_cell,
-        posterior=float(track.posterior[-1]), credible_area_km2=float(track.credible_area_km2[-1]),
-    )
     return LogOut.from_row(row, region=region, last=last)

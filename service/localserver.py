@@ -80,13 +80,20 @@ def _children(pid: int) -> list[int]:
         return []
 
 
-def _tree_cpu(pid: int) -> float:
-    tick = os.sysconf("SC_CLK_TCK")
+def process_cpu_seconds(pid: int) -> float | None:
+    """CPU time (user + system) used so far by process ``pid`` itself; ``None`` if it is gone
+    (or its /proc entry is unreadable)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+
+
+def _tree_cpu(pid: int) -> float:
+    own = process_cpu_seconds(pid)
+    if own is None:
         return 0.0
-    own = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
     return own + sum(_tree_cpu(c) for c in _children(pid))
 
 
