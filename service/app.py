@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -42,6 +43,7 @@ def make_services(settings: Settings) -> Services:
         ingest_options=IngestOptions(
             lease_s=settings.lease_s, inflight_wait_s=settings.inflight_wait_s,
             numba_threads=settings.numba_threads, max_future_s=settings.max_future_s,
+            localize_slots=threading.BoundedSemaphore(settings.localize_slots),
         ),
         keys=KeyStore(sessions, ttl_s=settings.api_key_cache_s),
     )

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -53,9 +54,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     settings = get_settings()
     if settings.should_bootstrap:
         migrate(settings, sample=True)
+    workers = args.workers or settings.workers
+    os.environ["DRIFTLOC_WORKERS"] = str(workers)  # the worker processes share the CPUs by it
     uvicorn.run(
         "service.app:create_app", factory=True, host=args.host, port=args.port,
-        workers=args.workers or settings.workers, access_log=not args.no_access_log,
+        workers=workers, access_log=not args.no_access_log,
         log_level=args.log_level,
     )
     return 0

@@ -33,7 +33,7 @@ import threading
 import time
 import uuid
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Literal
 
@@ -80,6 +80,9 @@ class IngestOptions:
     inflight_wait_s: float = 20.0
     poll_s: float = 0.01
     numba_threads: int = 1  #: threads of one localization (requests run in parallel anyway)
+    #: bounds the localizations running at once in this process (``None``: no bound); the
+    #: ingest threads waiting for a slot still do their database work in parallel
+    localize_slots: threading.Semaphore | None = field(default=None, compare=False)
     max_future_s: float | None = 3600.0  #: how far in the future a log may end (clock skew)
 
 
@@ -410,7 +413,7 @@ def process_log(
             raise match
         record = match
         loaded = registry.load(record)
-        track = _localize(loaded, compass_log, options.numba_threads)
+        track = _localize(loaded, compass_log, options)
         return _store_track(session, row, token, record, loaded, track)
     except (NoMatchingModel, LogRejected) as exc:
         session.rollback()
@@ -423,10 +426,12 @@ def process_log(
         raise
 
 
-def _localize(loaded: LoadedModel, compass_log: CompassLog, threads: int) -> Track:
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # for this thread
+def _localize(loaded: LoadedModel, compass_log: CompassLog, options: IngestOptions) -> Track:
+    numba.set_num_threads(min(options.numba_threads, numba.config.NUMBA_NUM_THREADS))  # for this thread
+    slots = options.localize_slots if options.localize_slots is not None else contextlib.nullcontext()
     try:
-        return localize(loaded.hmm, compass_log, groups=loaded.model.groups)
+        with slots:
+            return localize(loaded.hmm, compass_log, groups=loaded.model.groups)
     except ImpossibleLogError as exc:
         raise LogRejected(str(exc), step=exc.step) from exc
     except LogError as exc:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
@@ -36,6 +37,10 @@ class Settings(BaseSettings):
     workers: int = Field(1, ge=1, description="uvicorn worker processes for `serve`")
     localize_threads: int = Field(
         4, ge=1, description="threads per process running ingest (Viterbi + database writes)"
+    )
+    localize_concurrency: int | None = Field(
+        None, ge=1, description="localizations running at once per process; the other ingest "
+        "threads do their database work meanwhile (default: CPUs / workers, at least 1)"
     )
     numba_threads: int = Field(
         1, ge=1, description="numba threads per localization (parallelism comes from "
@@ -141,6 +146,15 @@ class Settings(BaseSettings):
     @property
     def is_sqlite(self) -> bool:
         return self.database_url.startswith("sqlite")
+
+    @property
+    def localize_slots(self) -> int:
+        """:attr:`localize_concurrency`, or the CPUs this process may use shared among the
+        :attr:`workers`: more localizations at once than cores only evict each other's
+        working set (about 3 MB for a 100-step log on the sample) from the CPU caches."""
+        if self.localize_concurrency is not None:
+            return self.localize_concurrency
+        return max(1, len(os.sched_getaffinity(0)) // self.workers)
 
     @property
     def should_bootstrap(self) -> bool:
