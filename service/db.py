@@ -144,13 +144,20 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
 
 
 @contextmanager
-def pinned_session(factory: sessionmaker[Session]) -> Iterator[Session]:
+def pinned_session(factory: sessionmaker[Session], *, autocommit: bool = False) -> Iterator[Session]:
     """A session whose transactions all run on one pooled connection, held for the block: one
     checkout (and on PostgreSQL one liveness ping) per unit of work instead of one per
-    transaction. For work that commits several times in a row, like an upload."""
+    transaction. For work that commits several times in a row, like an upload.
+
+    ``autocommit``: every statement is its own transaction (no ``BEGIN``/``COMMIT`` round
+    trips; ``commit()`` and ``rollback()`` do nothing). Only for work whose every write is one
+    statement, like the upload path on PostgreSQL (:mod:`service.ingest`)."""
     engine = factory.kw["bind"]
-    with engine.connect() as conn, factory(bind=conn) as session:
-        yield session
+    with engine.connect() as conn:
+        if autocommit:
+            conn.execution_options(isolation_level="AUTOCOMMIT")  # reset when it goes back to the pool
+        with factory(bind=conn) as session:
+            yield session
 
 
 #: the ``INSERT`` constructor of each supported backend (with ``on_conflict_do_nothing``)

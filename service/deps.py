@@ -41,8 +41,9 @@ class Services:
         """:func:`service.ingest.ingest_upload` with this app's registry, limits and options, in
         a session pinned to one connection: what every gateway calls (HTTP with the caller its
         middleware authenticated, zenoh with the key the upload carried). Blocking: call it in
-        a worker thread."""
-        with pinned_session(self.sessions) as session:
+        a worker thread. On PostgreSQL each write of the upload path is one statement, so it
+        runs in autocommit mode (two round trips per upload instead of about a dozen)."""
+        with pinned_session(self.sessions, autocommit=self.engine.dialect.name == "postgresql") as session:
             return ingest_upload(
                 session, self.registry, drifter_id, raw, max_steps=self.settings.max_log_steps,
                 options=self.ingest_options, principal=principal, api_key=api_key,

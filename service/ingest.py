@@ -11,6 +11,11 @@ Steps, in two short transactions so no lock is held while localizing:
 3. store track points, region and the drifter's last position in the transaction that flips the
    status to ``done`` (or store the problem with ``unmatched`` / ``failed``).
 
+On PostgreSQL steps 1 and 3 are one statement each (data-modifying CTEs: :data:`_PG_RECEIVE`,
+:data:`_PG_RESULT`), atomic on their own, so an upload runs in autocommit mode: two round trips
+to the database instead of about a dozen. SQLite has no such statements and runs each step as a
+short transaction of several (in-process, so cheap).
+
 Idempotency: a second upload of the same ``(drifter_id, log_id)`` with the same content gets the
 stored result (``done``) or the stored problem (``failed``); an ``unmatched`` log is matched again
 (a model may have been registered since); a log still being processed elsewhere is waited for,
@@ -33,18 +38,20 @@ import threading
 import time
 import uuid
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
-from typing import Literal
+from typing import Any, Literal
 
 import numba
 import numpy as np
 from pydantic import ValidationError
-from sqlalchemy import bindparam, insert, or_, select, update
+from sqlalchemy import Table, and_, bindparam, exists, func, insert, or_, select, update
+from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
-from sqlalchemy.sql.elements import ColumnElement
+from sqlalchemy.sql.elements import BindParameter, ColumnElement
 
 from driftloc.errors import ImpossibleLogError, LogError
 from driftloc.hmm import Track, localize
@@ -65,9 +72,9 @@ from service.errors import (
 from service.fleet import log_outs
 from service.keys import authenticate
 from service.models import Drifter, Log, LogStatus, ModelRecord, Region
-from service.registry import LoadedModel, ModelRegistry
+from service.registry import MODEL_COVERS, LoadedModel, ModelRegistry
 from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, end_time, log_path
-from service.tracks import write_track
+from service.tracks import point_arrays, points_from_arrays, write_track
 
 log = logging.getLogger(__name__)
 
@@ -97,15 +104,70 @@ class IngestResult:
 # the bound keys that name columns; parameters of the WHERE clause start with ``b_``.
 _LOGS = Log.__table__
 _DRIFTERS = Drifter.__table__
+_REGIONS = Region.__table__
 _ADD_DRIFTER = {
     name: dialect(_DRIFTERS).on_conflict_do_nothing(index_elements=["id"]) for name, dialect in DIALECT_INSERTS.items()
 }
 _FLIP = update(_LOGS).where(_LOGS.c.id == bindparam("b_id"), _LOGS.c.lease_token == bindparam("b_token"))
 _ADD_LOG = insert(_LOGS).returning(_LOGS.c.id)
-_ADD_REGION = insert(Region.__table__)
-_MOVE_DRIFTER = update(_DRIFTERS).where(
-    _DRIFTERS.c.id == bindparam("b_id"),
+_ADD_REGION = insert(_REGIONS)
+_DRIFTER_IS_BEHIND = and_(
+    _DRIFTERS.c.id == bindparam("b_drifter"),
     or_(_DRIFTERS.c.last_time.is_(None), _DRIFTERS.c.last_time <= bindparam("b_end")),
+)
+_MOVE_DRIFTER = update(_DRIFTERS).where(_DRIFTER_IS_BEHIND)
+
+#: what the upload path writes into each table (the keys of its bound values)
+_LOG_COLUMNS = (
+    "drifter_id", "log_id", "content_sha256", "raw", "received_at", "start_time", "interval_s", "depth_m",
+    "n_steps", "start_lat", "start_lon", "status", "lease_token", "lease_until",
+)
+_OUTCOME_COLUMNS = ("status", "model_id", "problem", "log_probability", "lease_token", "lease_until", "processed_at")
+_REGION_COLUMNS = ("label", "kind", "cell", "absorption")
+_POSITION_COLUMNS = (
+    "last_time", "last_lat", "last_lon", "last_cell", "last_region_label", "last_region_kind", "last_log_id",
+)
+
+
+def _binds(table: Table, names: tuple[str, ...]) -> dict[str, BindParameter[Any]]:
+    """A bound parameter per column of ``names``, named and typed as the column."""
+    return {name: bindparam(name, type_=table.c[name].type) for name in names}
+
+
+# PostgreSQL: each of the two writes of an upload is ONE statement (data-modifying CTEs), so
+# it is atomic on its own and the upload runs in autocommit mode: two round trips in all
+# instead of about a dozen (BEGIN, each statement, COMMIT, twice).
+_LOG_BINDS = _binds(_LOGS, _LOG_COLUMNS)
+# the drifter row takes the log's values: a bound value named like a column of the table a
+# statement writes would be written too (``id`` into the log)
+_PG_NEW_DRIFTER = (
+    pg_insert(_DRIFTERS).values(id=_LOG_BINDS["drifter_id"], created_at=_LOG_BINDS["received_at"])
+    .on_conflict_do_nothing(index_elements=["id"]).cte("new_drifter")
+)
+_PG_NEW_LOG = (
+    pg_insert(_LOGS).values(_LOG_BINDS)
+    .on_conflict_do_nothing(index_elements=["drifter_id", "log_id"]).returning(_LOGS.c.id).cte("new_log")
+)
+#: store the drifter (if new) and the log as received (nothing if the log exists: no rows) and
+#: read the models covering its start: one row per model, or one with ``None``
+_PG_RECEIVE = (
+    select(_PG_NEW_LOG.c.id, ModelRecord).select_from(_PG_NEW_LOG).outerjoin(ModelRecord, MODEL_COVERS)
+    .add_cte(_PG_NEW_DRIFTER)
+)
+_PG_OUTCOME = (
+    update(_LOGS).where(_LOGS.c.id == bindparam("b_id"), _LOGS.c.lease_token == bindparam("b_token"))
+    .values(_binds(_LOGS, _OUTCOME_COLUMNS)).returning(_LOGS.c.id).cte("outcome")
+)
+_PG_LEASE_HELD = exists(select(_PG_OUTCOME.c.id))
+#: flip the log to done if we still hold its lease and, only then, store its track points, its
+#: region and the drifter's new last position; the count of logs flipped (0: lease lost)
+_PG_RESULT = select(func.count()).select_from(_PG_OUTCOME).add_cte(
+    points_from_arrays(_PG_OUTCOME, _PG_OUTCOME.c.id).cte("points"),
+    insert(_REGIONS).from_select(
+        ["log_pk", *_REGION_COLUMNS],
+        select(_PG_OUTCOME.c.id, *_binds(_REGIONS, _REGION_COLUMNS).values()),
+    ).cte("region"),
+    update(_DRIFTERS).where(_DRIFTER_IS_BEHIND, _PG_LEASE_HELD).values(_binds(_DRIFTERS, _POSITION_COLUMNS)).cte("moved"),
 )
 
 
@@ -203,15 +265,17 @@ def _lease_until(lease_s: float) -> datetime:
 Match = ModelRecord | NoMatchingModel
 
 
-def _pick(session: Session, registry: ModelRegistry, compass_log: CompassLog) -> Match:
+def _pick(
+    session: Session, registry: ModelRegistry, compass_log: CompassLog, here: Sequence[ModelRecord] | None = None
+) -> Match:
+    """The model of the log, read from the database, or chosen among ``here`` (the active
+    models covering its start, read already)."""
+    where = {
+        "lon": compass_log.start.lon, "lat": compass_log.start.lat, "depth": compass_log.depth_m,
+        "when": compass_log.start_time,
+    }
     try:
-        return registry.pick(
-            session,
-            lon=compass_log.start.lon,
-            lat=compass_log.start.lat,
-            depth=compass_log.depth_m,
-            when=compass_log.start_time,
-        )
+        return registry.pick(session, **where) if here is None else registry.choose(here, **where)
     except NoMatchingModel as exc:
         return exc
 
@@ -229,8 +293,6 @@ def _store_received(
     """Insert the log as ``received`` holding the lease ``token`` and find its model in the same
     transaction (one transaction less per upload); ``None`` if the log exists."""
     now = utcnow()
-    conn = session.connection()
-    conn.execute(_ADD_DRIFTER[conn.dialect.name], {"id": drifter_id, "created_at": now})
     values = {
         "drifter_id": drifter_id,
         "log_id": compass_log.log_id,
@@ -247,6 +309,16 @@ def _store_received(
         "lease_token": token,
         "lease_until": _lease_until(lease_s),
     }
+    conn = session.connection()
+    if conn.dialect.name == "postgresql":
+        where = {"b_lon": compass_log.start.lon, "b_lat": compass_log.start.lat}
+        rows = session.execute(_PG_RECEIVE, {**values, **where}).all()
+        session.commit()
+        if not rows:
+            return None
+        here = [model for _, model in rows if model is not None]
+        return Log(id=rows[0][0], **values), _pick(session, registry, compass_log, here)
+    conn.execute(_ADD_DRIFTER[conn.dialect.name], {"id": drifter_id, "created_at": now})
     try:
         log_pk = conn.execute(_ADD_LOG, values).scalar_one()
     except IntegrityError:
@@ -438,21 +510,35 @@ def _localize(loaded: LoadedModel, compass_log: CompassLog, options: IngestOptio
         raise LogRejected(str(exc)) from exc
 
 
+def _outcome(**values: object) -> dict[str, object]:
+    """The outcome columns of a processed log (releasing its lease) with ``values`` set."""
+    return {"lease_token": None, "lease_until": None, "processed_at": utcnow(), **values}
+
+
+def _taken_over(session: Session, row: Log) -> LogInProgress:
+    session.rollback()
+    return LogInProgress(
+        f"log {row.log_id!r} of drifter {row.drifter_id!r} was taken over by another "
+        "request (its lease expired); retry shortly",
+        headers={"Retry-After": "1"},
+        log_url=log_path(row.drifter_id, row.log_id),
+    )
+
+
+def _show(row: Log, values: dict[str, object]) -> None:
+    """``row`` shows the ``values`` written."""
+    for key, value in values.items():
+        set_committed_value(row, key, value)
+
+
 def _flip(session: Session, row: Log, token: str, **values: object) -> None:
     """Set the outcome columns if we still hold the lease (and release it); ``row`` then shows
     what was written."""
-    values = {"lease_token": None, "lease_until": None, "processed_at": utcnow(), **values}
+    values = _outcome(**values)
     res = session.connection().execute(_FLIP, {"b_id": row.id, "b_token": token, **values})
     if res.rowcount != 1:
-        session.rollback()
-        raise LogInProgress(
-            f"log {row.log_id!r} of drifter {row.drifter_id!r} was taken over by another "
-            "request (its lease expired); retry shortly",
-            headers={"Retry-After": "1"},
-            log_url=log_path(row.drifter_id, row.log_id),
-        )
-    for key, value in values.items():
-        set_committed_value(row, key, value)
+        raise _taken_over(session, row)
+    _show(row, values)
 
 
 def _store_problem(session: Session, row: Log, token: str, exc: ServiceError, record: ModelRecord | None) -> None:
@@ -511,31 +597,29 @@ def _store_track(
         cell=last.cell,
         absorption=absorption,
     )
-    _flip(
-        session,
-        row,
-        token,
-        status=LogStatus.done,
-        model_id=record.id,
-        problem=None,
-        log_probability=float(track.log_probability),
-    )
-    write_track(session, row.id, track)
+    outcome = _outcome(status=LogStatus.done, model_id=record.id, problem=None, log_probability=float(track.log_probability))
+    position = {
+        "b_drifter": row.drifter_id,
+        "b_end": last.time,
+        "last_time": last.time,
+        "last_lat": last.lat,
+        "last_lon": last.lon,
+        "last_cell": last.cell,
+        "last_region_label": region.label,
+        "last_region_kind": region.kind,
+        "last_log_id": row.log_id,
+    }
     conn = session.connection()
-    conn.execute(_ADD_REGION, {"log_pk": row.id, **region.model_dump()})
-    conn.execute(
-        _MOVE_DRIFTER,
-        {
-            "b_id": row.drifter_id,
-            "b_end": last.time,
-            "last_time": last.time,
-            "last_lat": last.lat,
-            "last_lon": last.lon,
-            "last_cell": last.cell,
-            "last_region_label": region.label,
-            "last_region_kind": region.kind,
-            "last_log_id": row.log_id,
-        },
-    )
+    if conn.dialect.name == "postgresql":
+        lease = {"b_id": row.id, "b_token": token}
+        written = conn.execute(_PG_RESULT, {**lease, **outcome, **point_arrays(track), **region.model_dump(), **position})
+        if written.scalar_one() != 1:
+            raise _taken_over(session, row)
+        _show(row, outcome)
+    else:
+        _flip(session, row, token, **outcome)
+        write_track(session, row.id, track)
+        conn.execute(_ADD_REGION, {"log_pk": row.id, **region.model_dump()})
+        conn.execute(_MOVE_DRIFTER, position)
     session.commit()
     return LogOut.from_row(row, region=region, last=last)

@@ -6,12 +6,12 @@ from __future__ import annotations
 import logging
 import threading
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from sqlalchemy import bindparam, select
+from sqlalchemy import and_, bindparam, select
 from sqlalchemy.orm import Session
 
 from driftloc.errors import DriftlocError, ModelError
@@ -141,12 +141,14 @@ def _fmt(t: datetime | None) -> str:
     return "open" if t is None else t.isoformat().replace("+00:00", "Z")
 
 
-#: active models whose region contains a point (built once: it runs for every upload)
-_MODELS_AT = select(ModelRecord).where(
+#: an active model whose region contains the point (``b_lon``, ``b_lat``) in degrees
+MODEL_COVERS = and_(
     ModelRecord.status == ModelStatus.active,
     ModelRecord.lon_min <= bindparam("b_lon"), ModelRecord.lon_max >= bindparam("b_lon"),
     ModelRecord.lat_min <= bindparam("b_lat"), ModelRecord.lat_max >= bindparam("b_lat"),
 )
+#: the models :data:`MODEL_COVERS` (built once: it runs for every upload)
+_MODELS_AT = select(ModelRecord).where(MODEL_COVERS)
 
 
 class ModelRegistry:
@@ -211,6 +213,14 @@ class ModelRegistry:
         whose valid window contains ``when`` (the newest such window, then the newest
         registration). Raises :class:`NoMatchingModel` naming what is missing."""
         here = session.scalars(_MODELS_AT, {"b_lon": lon, "b_lat": lat}).all()
+        return self.choose(here, lon=lon, lat=lat, depth=depth, when=when)
+
+    def choose(
+        self, here: Sequence[ModelRecord], *, lon: float, lat: float, depth: float, when: datetime
+    ) -> ModelRecord:
+        """:meth:`pick` among ``here``, the active models whose region contains (lon, lat)
+        (:data:`MODEL_COVERS`, read by the caller: the upload path reads them in the
+        statement that stores the log)."""
         if not here:
             raise NoMatchingModel(
                 f"no registered model covers the start position (lat {lat}, lon {lon})",

@@ -6,15 +6,19 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from enum import StrEnum
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from numpy.typing import NDArray
+from sqlalchemy import BigInteger, Float, Integer, Text, bindparam, cast, func, insert, select, true
+from sqlalchemy.dialects.postgresql import ARRAY, TIMESTAMP
 from sqlalchemy.orm import Session
+from sqlalchemy.sql import ColumnElement, FromClause
+from sqlalchemy.sql.dml import Insert
 from starlette.responses import JSONResponse, Response
 
 from driftloc.hmm import Track
@@ -44,6 +48,56 @@ class StoredPoint:
 
 #: the columns of ``track_points`` in the order the bulk writers give them
 _WRITE_COLUMNS = ("log_pk", "seq", "time", "lat", "lon", "cell", "posterior", "credible_area_km2")
+_POINTS = TrackPoint.__table__
+_SQLITE_INSERT = (
+    f"INSERT INTO {_POINTS.name} ({', '.join(_WRITE_COLUMNS)}) VALUES ({', '.join('?' * len(_WRITE_COLUMNS))})"
+)
+#: PostgreSQL types of the point arrays (bound as array literals, see :func:`point_arrays`)
+_ARRAY_TYPES = {
+    "seq": ARRAY(Integer), "time": ARRAY(TIMESTAMP(timezone=True)), "lat": ARRAY(Float(53)),
+    "lon": ARRAY(Float(53)), "cell": ARRAY(Integer), "posterior": ARRAY(Float(53)),
+    "credible_area_km2": ARRAY(Float(53)),
+}
+
+
+def _times(track: Track) -> NDArray[np.str_]:
+    """The track's times as ISO strings to the microsecond (UTC, no zone)."""
+    return np.datetime_as_string(track.times.astype("datetime64[us]"), unit="us")
+
+
+def _literal(values: Iterable[str]) -> str:
+    return "{" + ",".join(values) + "}"
+
+
+def point_arrays(track: Track) -> dict[str, str]:
+    """The T + 1 points of ``track`` as PostgreSQL array literals, one bound parameter
+    ``p_<column>`` per column of :func:`points_from_arrays`: floats at full precision
+    (``repr`` round-trips), times as UTC."""
+    return {
+        "p_seq": _literal(map(str, range(track.n_points))),
+        "p_time": _literal(f"{t}+00" for t in _times(track).tolist()),
+        "p_lat": _literal(map(repr, track.lat.tolist())),
+        "p_lon": _literal(map(repr, track.lon.tolist())),
+        "p_cell": _literal(map(str, track.cells.tolist())),
+        "p_posterior": _literal(map(repr, track.posterior.tolist())),
+        "p_credible_area_km2": _literal(map(repr, track.credible_area_km2.tolist())),
+    }
+
+
+def points_from_arrays(source: FromClause, log_pk: ColumnElement[int]) -> Insert:
+    """PostgreSQL: ``INSERT INTO track_points`` the points bound by :func:`point_arrays`, once
+    per row of ``source`` with its ``log_pk`` (a bound value, or the id a data-modifying CTE
+    returned: then the points are stored only if that statement wrote its row)."""
+    arrays = func.unnest(
+        *(cast(bindparam(f"p_{name}", type_=Text), type_) for name, type_ in _ARRAY_TYPES.items())
+    ).table_valued(*_ARRAY_TYPES, name="points").render_derived()
+    rows = select(log_pk, *(arrays.c[name] for name in _ARRAY_TYPES)).select_from(source).join(arrays, true())
+    return insert(_POINTS).from_select(list(_WRITE_COLUMNS), rows)
+
+
+_ONE = select(bindparam("log_pk", type_=BigInteger).label("log_pk")).subquery("one")
+#: one log's points in one statement: the server parses the rows from 7 array literals
+_PG_INSERT = points_from_arrays(_ONE, _ONE.c.log_pk)
 
 
 def write_track(session: Session, log_pk: int, track: Track) -> None:
@@ -51,32 +105,23 @@ def write_track(session: Session, log_pk: int, track: Track) -> None:
     session's transaction (not committed).
 
     One upload stores about a hundred points, so this is the hot path of the fleet service:
-    the rows go to the driver in one call (SQLite ``executemany``, PostgreSQL ``COPY``) instead
-    of through SQLAlchemy's per-row parameter processing. The values are what the ORM would
-    bind: times as UTC (SQLite: naive UTC text in SQLAlchemy's DATETIME format, which
-    :class:`service.db.UTCDateTime` reads back as aware UTC), floats at full precision
-    (``repr`` round-trips)."""
-    n = track.n_points
-    seq = range(n)
-    cells, lat, lon = track.cells.tolist(), track.lat.tolist(), track.lon.tolist()
-    post, area = track.posterior.tolist(), track.credible_area_km2.tolist()
-    times = np.datetime_as_string(track.times.astype("datetime64[us]"), unit="us")
+    the rows go to the driver in one call (SQLite ``executemany``, PostgreSQL one ``INSERT ..
+    SELECT unnest(..)`` of array literals) instead of through SQLAlchemy's per-row parameter
+    processing. The values are what the ORM would bind: times as UTC (SQLite: naive UTC text in
+    SQLAlchemy's DATETIME format, which :class:`service.db.UTCDateTime` reads back as aware
+    UTC), floats at full precision (``repr`` round-trips)."""
     conn = session.connection()
     dialect = conn.dialect.name
-    raw = conn.connection.driver_connection
     if dialect == "sqlite":
-        stamps = np.char.replace(times, "T", " ").tolist()
-        raw.executemany(
-            f"INSERT INTO {TrackPoint.__tablename__} ({', '.join(_WRITE_COLUMNS)}) VALUES ({', '.join('?' * len(_WRITE_COLUMNS))})",
-            zip([log_pk] * n, seq, stamps, lat, lon, cells, post, area, strict=True),
+        n = track.n_points
+        stamps = np.char.replace(_times(track), "T", " ").tolist()
+        conn.connection.driver_connection.executemany(
+            _SQLITE_INSERT,
+            zip([log_pk] * n, range(n), stamps, track.lat.tolist(), track.lon.tolist(), track.cells.tolist(),
+                track.posterior.tolist(), track.credible_area_km2.tolist(), strict=True),
         )
     elif dialect == "postgresql":
-        stamps = [f"{t}+00" for t in times.tolist()]
-        columns = ([str(log_pk)] * n, map(str, seq), stamps, map(repr, lat), map(repr, lon), map(str, cells),
-                   map(repr, post), map(repr, area))
-        text = "".join(f"{line}\n" for line in map("\t".join, zip(*columns, strict=True)))
-        with raw.cursor() as cur, cur.copy(f"COPY {TrackPoint.__tablename__} ({', '.join(_WRITE_COLUMNS)}) FROM STDIN") as copy:
-            copy.write(text)
+        conn.execute(_PG_INSERT, {"log_pk": log_pk, **point_arrays(track)})
     else:
         raise NotImplementedError(f"unsupported database backend {dialect!r}")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import anyio
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 
 from service.models import Log, TrackPoint
 
@@ -123,3 +123,35 @@ def test_log_held_by_a_live_request_is_waited_for_then_409(app, drifter_id, make
                    options=IngestOptions(inflight_wait_s=0.1))
     assert info.value.headers["Retry-After"] == "1"
     assert stored(app, drifter_id) == (1, 0)
+
+
+def test_result_of_a_request_whose_lease_was_taken_over_is_not_stored(app, drifter_id, make_log, monkeypatch):
+    """The lease runs out while the log is localized and another request takes the log over:
+    the late result is refused (409, retry), and none of it is written: no track point, no
+    region, the drifter's last position unchanged (on PostgreSQL all of it is one statement
+    guarded by the lease)."""
+    import service.ingest as ingest
+    from service.auth import Principal
+    from service.errors import LogInProgress
+    from service.models import Drifter, KeyRole, Region
+
+    services = app.state.services
+    log = make_log(43, steps=10)
+    real = ingest.localize
+
+    def taken_over_meanwhile(*args, **kwargs):
+        with services.sessions() as s:
+            s.execute(update(Log).where(Log.drifter_id == drifter_id, Log.log_id == log.log_id)
+                      .values(lease_token="another-request"))
+            s.commit()
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ingest, "localize", taken_over_meanwhile)
+    with pytest.raises(LogInProgress, match="taken over"):
+        services.upload(drifter_id, log.model_dump_json().encode(), principal=Principal("test", KeyRole.admin))
+    assert stored(app, drifter_id) == (1, 0)
+    with services.sessions() as s:
+        row = s.scalars(select(Log).where(Log.drifter_id == drifter_id)).one()
+        assert (row.status, row.lease_token) == ("received", "another-request")
+        assert s.scalar(select(func.count()).select_from(Region).where(Region.log_pk == row.id)) == 0
+        assert s.get(Drifter, drifter_id).last_log_id is None
