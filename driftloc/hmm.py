@@ -358,6 +358,7 @@ class CompassHMM:
         self._links: dict[tuple[int, str], Links] = {}
         self._succ: dict[int, Successors] = {}
         self._pull_w: dict[int, NDArray[np.float64]] = {}
+        self._plans: dict[int, _FusedPlan] = {}
         self._table_bytes = 0  # held by the weight tables
         self._lock = threading.Lock()
 
@@ -399,6 +400,17 @@ class CompassHMM:
             self._pull_w[record] = self._weight_table(self.links(record, "dst"))
         return self._pull_w[record]
 
+    def fused_plan(self, used: Sequence[int]) -> _FusedPlan:
+        """The structures of the records ``used`` stacked for the fused passes
+        (:func:`_fused_plan`); kept per record for single-record logs, whose stacks are views
+        (a log spanning several records gets fresh concatenated copies each call)."""
+        if len(used) != 1:
+            return _fused_plan(self, used)
+        plan = self._plans.get(used[0])
+        if plan is None:
+            plan = self._plans[used[0]] = _fused_plan(self, used)
+        return plan
+
     def _weight_table(self, lk: Links) -> NDArray[np.float64]:
         """``(9, E)`` ``P * Q[sym, o]`` of a structure, within the size limits (else ``(9, 0)``)."""
         size = N_SYMBOLS * 8 * lk.p.size
@@ -434,6 +446,46 @@ def _plan(hmm: CompassHMM, n_steps: int, start_record: int) -> tuple[list[int], 
     recs = hmm.step_records(n_steps, start_record)
     used, blk = np.unique(recs, return_inverse=True)
     return [int(r) for r in used], blk.astype(np.int64).ravel()
+
+
+class _FusedPlan(NamedTuple):
+    """The per-record structures of :func:`_fused` for the records of one log, stacked as
+    :func:`_stack` does (``B`` records, ``E`` entries in all)."""
+
+    ptr: NDArray[np.int64]  #: ``(B, N + 1)`` by-source offsets (:class:`Successors`)
+    code: NDArray[np.uint32]  #: ``(E,)`` ``dst | sym << 28``
+    p: NDArray[np.float64]  #: ``(E,)`` ``P``
+    logp: NDArray[np.float32]  #: ``(E,)`` float32 ``log P``
+    w: NDArray[np.float64]  #: ``(9, E)`` by-source weight table, or ``(9, 0)``
+    ptr_d: NDArray[np.int64]  #: ``(B, N + 1)`` by-destination offsets (:class:`Predecessors`)
+    code_d: NDArray[np.uint32]  #: ``(E,)`` ``src | sym << 28``
+    logp_d: NDArray[np.float32]  #: ``(E,)`` float32 ``log P`` by destination
+    w_d: NDArray[np.float64]  #: ``(9, E)`` by-destination weight table, or ``(9, 0)``
+    halo: int  #: ``max |src - dst|`` over the records
+    weight: float  #: smallest ``P`` entry times the smallest positive ``Q`` entry
+    logp_error: NDArray[np.float64]  #: ``(B,)`` float32 rounding of ``log P`` per record
+
+
+def _fused_plan(hmm: CompassHMM, used: Sequence[int]) -> _FusedPlan:
+    """Stack the structures of records ``used`` for :func:`_fused`."""
+    succ = [hmm.successors(r) for r in used]
+    preds = [hmm.predecessors(r) for r in used]
+    ptr, (code, p, logp) = _stack(succ, ("code", "p", "logp"))
+    ptr_d, (code_d, logp_d) = _stack(preds, ("code", "logp"))
+    return _FusedPlan(
+        ptr=ptr,
+        code=code,
+        p=p,
+        logp=logp,
+        w=_stack_weights(succ),
+        ptr_d=ptr_d,
+        code_d=code_d,
+        logp_d=logp_d,
+        w_d=_stack_tables([hmm.pull_weights(r) for r in used]),
+        halo=max(hmm.links(r, "src").halo for r in used),
+        weight=min(sc.p_min for sc in succ) * float(hmm.Q[hmm.Q > 0].min()),
+        logp_error=np.array([sc.logp_error for sc in succ], dtype=np.float64),
+    )
 
 
 def _stack(parts: Sequence[Any], names: Sequence[str]) -> tuple[NDArray[np.int64], list[Any]]:
@@ -1608,20 +1660,18 @@ def _fused(
     :data:`_MIN_TRUSTED_POSTERIOR` and when no product underflowed in the forward pass;
     otherwise (and for impossible logs) the plain recursion runs."""
     n, T = hmm.n, int(obs.size)
-    succ = [hmm.successors(r) for r in used]
-    ptr, (code, p, logp) = _stack(succ, ("code", "p", "logp"))
-    w = _stack_weights(succ)
-    ptr_d, (code_d,) = _stack([hmm.predecessors(r) for r in used], ("code",))
-    w_d = _stack_tables([hmm.pull_weights(r) for r in used])
+    plan = hmm.fused_plan(used)
+    ptr, code, p, w = plan.ptr, plan.code, plan.p, plan.w
     ws = _workspace(T, n)
     win = ws.win
     # the dense marginals must be zero outside the windows: a fresh buffer
     alphas = np.zeros((T + 1, n), dtype=np.float64) if marginals else ws.alphas
     alphas[0] = pi
     scales = np.empty(T, dtype=np.float64)
-    halo = max(hmm.links(r, "src").halo for r in used)
-    fdead, low = _push_forward(obs, blk, ptr, code, p, hmm.Qt, w, ptr_d, code_d, w_d, alphas, win, scales, ws.act, halo)
-    vit = _Restricted(hmm, obs, pi, end, used, blk, ptr, code, p, logp, alphas, ws) if do_viterbi else None
+    fdead, low = _push_forward(
+        obs, blk, ptr, code, p, hmm.Qt, w, plan.ptr_d, plan.code_d, plan.w_d, alphas, win, scales, ws.act, plan.halo
+    )
+    vit = _Restricted(hmm, obs, pi, end, blk, plan, alphas, ws) if do_viterbi else None
     if fdead >= 0:
         if vit is not None:  # the Viterbi's error comes first (as viterbi() before forward_backward())
             vit.run(0.0)
@@ -1638,9 +1688,8 @@ def _fused(
     final[lo:hi] = alphas[T, lo:hi]
     vres = None
     if vit is not None:  # alphas now holds the marginals
-        weight = min(sc.p_min for sc in succ) * float(hmm.Q[hmm.Q > 0].min())
-        if ok and low * weight >= _MIN_TRUSTED_PRODUCT:
-            slack = math.log(2.0) + 2.0 * float(np.array([sc.logp_error for sc in succ])[blk].sum())
+        if ok and low * plan.weight >= _MIN_TRUSTED_PRODUCT:
+            slack = math.log(2.0) + 2.0 * float(plan.logp_error[blk].sum())
 
             def bound(v: float) -> float:  # posterior of a path of log-probability v, lowered
                 b = v - log_lik - slack
@@ -1692,55 +1741,109 @@ class _Restricted:
         obs: NDArray[np.int8],
         pi: NDArray[np.float64],
         end: NDArray[np.float64] | None,
-        used: list[int],
         blk: NDArray[np.int64],
-        ptr: NDArray[np.int64],
-        code: NDArray[np.uint32],
-        p: NDArray[np.float64],
-        logp: NDArray[np.float32],
+        plan: _FusedPlan,
         gam: NDArray[np.float64],
         ws: _Workspace,
     ) -> None:
-        self.hmm, self.obs, self.pi, self.end, self.used, self.blk = hmm, obs, pi, end, used, blk
-        self.ptr, self.code, self.p, self.logp, self.gam, self.ws = ptr, code, p, logp, gam, ws
+        self.hmm, self.obs, self.pi, self.blk, self.plan, self.gam, self.ws = hmm, obs, pi, blk, plan, gam, ws
+        self.end = np.empty(0, dtype=np.float64) if end is None else end  #: ``(0,)``: no end fix
         with np.errstate(divide="ignore"):
             self.log_pi = np.log(pi)
 
     def score(self, path: NDArray[np.int64]) -> float:
         """Exact joint log-probability of a path (``-inf`` if it is impossible)."""
-        pij, sym = _path_terms(path, self.blk, self.ptr, self.code, self.p)
-        return _sum_path_terms(self.hmm, self.obs, self.pi, path, pij, sym, self.end)
+        pl = self.plan
+        return float(_score_path(path, self.blk, pl.ptr, pl.code, pl.p, self.pi, self.end, self.obs, self.hmm.logQ))
 
     def run(self, theta: float) -> ViterbiResult | None:
         """Most likely path among those through cells of marginal ``>= theta`` (``None`` if there
         is none); ``theta = 0`` is the plain recursion, with the errors of :func:`viterbi`."""
-        hmm, obs, T, ws = self.hmm, self.obs, int(self.obs.size), self.ws
+        hmm, obs, T, ws, pl = self.hmm, self.obs, int(self.obs.size), self.ws, self.plan
         scores = ws.scores
         try:
             scores[0] = self.log_pi
-            dead = _viterbi_within(
-                obs, self.blk, self.ptr, self.code, self.logp, hmm.logQt, self.gam, theta, scores, ws.seen, ws.seen_ptr
+            dead, path, logp = _restricted_viterbi(
+                obs,
+                self.blk,
+                pl.ptr,
+                pl.code,
+                pl.p,
+                pl.logp,
+                pl.ptr_d,
+                pl.code_d,
+                pl.logp_d,
+                hmm.logQt,
+                hmm.logQ,
+                self.gam,
+                theta,
+                scores,
+                ws.seen,
+                ws.seen_ptr,
+                self.pi,
+                self.end,
             )
-            if dead >= 0:
+            if dead != -1:
                 if theta > 0.0:
                     return None
-                raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
-            final = scores[T] if self.end is None else scores[T] + self.end
-            last = int(np.argmax(final))
-            if not np.isfinite(final[last]):
-                if theta > 0.0:
-                    return None
+                if dead >= 0:
+                    raise ImpossibleLogError(int(dead), _impossible_message(obs, int(dead)))
                 raise ImpossibleLogError(
                     T - 1,
                     "compass log impossible under the model: no cell allowed by the end "
                     f"fix is reachable after the last reading (step {T - 1})",
                 )
-            ptr_d, (code_d, logp_d) = _stack([hmm.predecessors(r) for r in self.used], ("code", "logp"))
-            path = _backtrack_scores(last, scores, obs, self.blk, ptr_d, code_d, logp_d, hmm.logQt)
         except BaseException:
             ws.clear_scores()
             raise
-        return ViterbiResult(path=path, log_probability=self.score(path))
+        return ViterbiResult(path=path, log_probability=float(logp))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _score_path(path, blk, ptr, code, p, pi, end, obs, logq):  # pragma: no cover - jit
+    """Exact joint log-probability of ``path`` (:func:`_path_terms` in the by-source
+    structure, then :func:`_path_score`, as :func:`_sum_path_terms`); ``end`` ``(0,)`` for no
+    end fix."""
+    pij, sym = _path_terms(path, blk, ptr, code, p)
+    last = end[path[path.size - 1]] if end.size > 0 else 0.0
+    return _path_score(pi[path[0]], pij, sym, obs, logq, last)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _restricted_viterbi(
+    obs, blk, ptr, code, p, logp, ptr_d, code_d, logp_d, logqt, logq, gam, theta, scores, seen, seen_ptr, pi, end
+):  # pragma: no cover - jit
+    """:func:`_viterbi_within`, then the best final cell (``scores[T] + end``, the first of the
+    largest, as ``np.argmax``; ``end`` ``(0,)`` for no end fix), :func:`_backtrack_scores`
+    from it and the path's exact log-probability (:func:`_score_path`), in one call.
+
+    Returns ``(status, path, log-probability)``: status -1 when a path was found, else the
+    step after which every score is -inf, or -2 when no final cell is allowed by the end fix
+    (path empty)."""
+    dead = _viterbi_within(obs, blk, ptr, code, logp, logqt, gam, theta, scores, seen, seen_ptr)
+    none = np.empty(0, dtype=np.int64)
+    if dead >= 0:
+        return dead, none, -np.inf
+    T = obs.size
+    row = scores[T]
+    best = -np.inf
+    last = 0
+    if end.size > 0:
+        for j in range(row.size):
+            f = row[j] + end[j]
+            if f > best:
+                best = f
+                last = j
+    else:
+        for j in range(row.size):
+            f = row[j]
+            if f > best:
+                best = f
+                last = j
+    if not best > -np.inf:
+        return -2, none, -np.inf
+    path = _backtrack_scores(last, scores, obs, blk, ptr_d, code_d, logp_d, logqt)
+    return -1, path, _score_path(path, blk, ptr, code, p, pi, end, obs, logq)
 
 
 def forward_backward(

@@ -906,13 +906,13 @@ def test_fused_localize_on_the_sample(wcofs: tuple[Chain, Groups, CompassHMM], m
 
     chain, groups, hmm = wcofs
     thetas: list[float] = []
-    real = H._viterbi_within
+    real = H._restricted_viterbi
 
-    def spy(*args: Any) -> int:
-        thetas.append(float(args[7]))
-        return int(real(*args))
+    def spy(*args: Any) -> Any:
+        thetas.append(float(args[12]))
+        return real(*args)
 
-    monkeypatch.setattr(H, "_viterbi_within", spy)
+    monkeypatch.setattr(H, "_restricted_viterbi", spy)
     rng = np.random.default_rng(21)
     for k in range(12):
         start = int(rng.integers(chain.n))
@@ -1084,3 +1084,23 @@ def test_weight_table_budget(monkeypatch: pytest.MonkeyPatch) -> None:
         thin.pull_weights(r).shape[1] > 0 for r in range(3)
     ]
     assert sum(tables) == 1
+
+
+def test_fused_plan_is_kept_per_record_only_for_single_record_logs() -> None:
+    """The stacked structures of a one-record log are built once per record (views of the
+    record's own arrays); those of a log spanning records are fresh stacks, never kept."""
+    import driftloc.hmm as H
+
+    chain = random_chain(7, 3, 3, n_records=3, density=0.5)
+    hmm = CompassHMM(chain)
+    one = hmm.fused_plan([1])
+    assert hmm.fused_plan([1]) is one and one.code is hmm.successors(1).code
+    assert one.logp_d is hmm.predecessors(1).logp and one.w_d is hmm.pull_weights(1)
+    assert one.halo == hmm.links(1, "src").halo
+    assert one.weight == hmm.successors(1).p_min * float(hmm.Q.min())
+    two = hmm.fused_plan([0, 2])
+    assert hmm.fused_plan([0, 2]) is not two and list(hmm._plans) == [1]
+    ptr, (code,) = H._stack([hmm.successors(0), hmm.successors(2)], ("code",))
+    np.testing.assert_array_equal(two.ptr, ptr)
+    np.testing.assert_array_equal(two.code, code)
+    np.testing.assert_array_equal(two.logp_error, [hmm.successors(r).logp_error for r in (0, 2)])
