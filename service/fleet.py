@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from sqlalchemy import select, tuple_
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.errors import DrifterNotFound, LogNotFound
-from service.models import Drifter, Log, Region, TrackPoint
+from service.models import Drifter, Log, LogStatus, Region
 from service.pagination import Keyset, parse_datetime, parse_int, parse_str
-from service.schemas import DrifterOut, LogDetail, LogOut
+from service.schemas import DrifterOut, LogDetail, LogOut, PointOut
+from service.tracks import last_points
 
 DRIFTER_ORDER = Keyset(columns=(Drifter.id,), parsers=(parse_str,))
 LOG_ORDER = Keyset(columns=(Log.start_time, Log.id), parsers=(parse_datetime, parse_int))
@@ -40,20 +41,16 @@ def get_log_row(session: Session, drifter_id: str, log_id: str) -> Log:
 
 def log_outs(session: Session, rows: Sequence[Log]) -> list[LogOut]:
     """API views of stored logs, with region and last point of the processed ones (two
-    queries for any number of logs; a log of T readings has points ``seq`` 0..T)."""
+    queries for any number of logs)."""
     ids = [r.id for r in rows]
     if not ids:
         return []
     regions = {g.log_pk: g for g in session.scalars(select(Region).where(Region.log_pk.in_(ids)))}
-    lasts = {
-        p.log_pk: p
-        for p in session.scalars(
-            select(TrackPoint).where(
-                tuple_(TrackPoint.log_pk, TrackPoint.seq).in_([(r.id, r.n_steps) for r in rows])
-            )
-        )
-    }
-    return [LogOut.from_row(r, region=regions.get(r.id), last=lasts.get(r.id)) for r in rows]
+    lasts = last_points(session, [r.id for r in rows if r.status == LogStatus.done])
+    return [
+        LogOut.from_row(r, region=regions.get(r.id), last=PointOut(**lasts[r.id]) if r.id in lasts else None)
+        for r in rows
+    ]
 
 
 def log_detail(session: Session, row: Log) -> LogDetail:

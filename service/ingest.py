@@ -8,7 +8,7 @@ Steps, in two short transactions so no lock is held while localizing:
    choose the model (region contains the start fix, same depth, valid at the start time);
    commit;
 2. localize with :func:`driftloc.hmm.localize` on the cached model;
-3. store track points, region and the drifter's last position in the transaction that flips the
+3. store the track, region and the drifter's last position in the transaction that flips the
    status to ``done`` (or store the problem with ``unmatched`` / ``failed``).
 
 On PostgreSQL steps 1 and 3 are one statement each (data-modifying CTEs: :data:`_PG_RECEIVE`,
@@ -74,7 +74,7 @@ from service.keys import authenticate
 from service.models import Drifter, Log, LogStatus, ModelRecord, Region
 from service.registry import MODEL_COVERS, LoadedModel, ModelRegistry
 from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, end_time, log_path
-from service.tracks import point_arrays, points_from_arrays, write_track
+from service.tracks import track_from, track_params, write_track
 
 log = logging.getLogger(__name__)
 
@@ -159,10 +159,10 @@ _PG_OUTCOME = (
     .values(_binds(_LOGS, _OUTCOME_COLUMNS)).returning(_LOGS.c.id).cte("outcome")
 )
 _PG_LEASE_HELD = exists(select(_PG_OUTCOME.c.id))
-#: flip the log to done if we still hold its lease and, only then, store its track points, its
+#: flip the log to done if we still hold its lease and, only then, store its track, its
 #: region and the drifter's new last position; the count of logs flipped (0: lease lost)
 _PG_RESULT = select(func.count()).select_from(_PG_OUTCOME).add_cte(
-    points_from_arrays(_PG_OUTCOME, _PG_OUTCOME.c.id).cte("points"),
+    track_from(_PG_OUTCOME, _PG_OUTCOME.c.id).cte("track"),
     insert(_REGIONS).from_select(
         ["log_pk", *_REGION_COLUMNS],
         select(_PG_OUTCOME.c.id, *_binds(_REGIONS, _REGION_COLUMNS).values()),
@@ -612,7 +612,7 @@ def _store_track(
     conn = session.connection()
     if conn.dialect.name == "postgresql":
         lease = {"b_id": row.id, "b_token": token}
-        written = conn.execute(_PG_RESULT, {**lease, **outcome, **point_arrays(track), **region.model_dump(), **position})
+        written = conn.execute(_PG_RESULT, {**lease, **outcome, **track_params(track), **region.model_dump(), **position})
         if written.scalar_one() != 1:
             raise _taken_over(session, row)
         _show(row, outcome)

@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from driftloc.log import LOG_ID_MAX_LENGTH, LOG_ID_PATTERN
 from service.errors import InvalidInput, Problem
-from service.models import Drifter, Log, LogStatus, ModelRecord, ModelStatus, Region, TrackPoint
+from service.models import Drifter, Log, LogStatus, ModelRecord, ModelStatus, Region
 
 #: drifter ids follow the same rule as log ids (letters, digits, '.', '_', '-')
 DrifterId = Annotated[
@@ -102,7 +102,7 @@ class LogOut(Out):
         row: Log,
         *,
         region: Region | RegionOut | None = None,
-        last: TrackPoint | PointOut | None = None,
+        last: PointOut | None = None,
     ) -> LogOut:
         url = log_path(row.drifter_id, row.log_id)
         done = row.status == LogStatus.done
@@ -113,7 +113,7 @@ class LogOut(Out):
             end_time=end_time(row.start_time, row.n_steps, row.interval_s),
             interval_s=row.interval_s, depth_m=row.depth_m, n_steps=row.n_steps,
             model_id=row.model_id, log_probability=row.log_probability,
-            last=PointOut.model_validate(last) if last is not None else None,
+            last=last,
             region=RegionOut.model_validate(region) if region is not None else None,
             problem=Problem.model_validate(row.problem) if row.problem else None,
             url=url, track_url=f"{url}/track" if done else None,

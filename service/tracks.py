@@ -1,21 +1,25 @@
-"""Stored tracks: write a localized track's points, read them back (one log, or stitched over
-all of a drifter's logs) and render them as a GeoJSON trajectory (RFC 7946 Feature + OGC Moving
-Features ``datetimes``) or CSV."""
+"""Stored tracks: a localized track's points packed into one ``tracks`` row per log
+(:class:`~service.models.TrackRecord`), read back as columns (one log, or stitched over all of a
+drifter's logs) and rendered as a GeoJSON trajectory (RFC 7946 Feature + OGC Moving Features
+``datetimes``) or CSV.
+
+The packing: each column is the raw bytes of a little-endian numpy array (``<i8`` microseconds
+since the Unix epoch for times, ``<f8`` for coordinates, posteriors and areas, ``<i4`` for
+cells), so every float reads back bit for bit and times to the microsecond on every backend."""
 
 from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import UTC, datetime
 from enum import StrEnum
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import BigInteger, Float, Integer, Text, bindparam, cast, func, insert, select, true
-from sqlalchemy.dialects.postgresql import ARRAY, TIMESTAMP
+from sqlalchemy import bindparam, insert, select
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import ColumnElement, FromClause
 from sqlalchemy.sql.dml import Insert
@@ -23,7 +27,7 @@ from starlette.responses import JSONResponse, Response
 
 from driftloc.hmm import Track
 from service.errors import NotAcceptable
-from service.models import Log, LogStatus, TrackPoint
+from service.models import Log, LogStatus, TrackRecord
 
 GEOJSON_MEDIA_TYPE = "application/geo+json"
 CSV_MEDIA_TYPE = "text/csv"
@@ -35,101 +39,105 @@ class TrackFormat(StrEnum):
     csv = "csv"
 
 
-@dataclass(frozen=True)
-class StoredPoint:
-    time: datetime
-    lat: float
-    lon: float
-    cell: int
-    posterior: float
-    credible_area_km2: float
-    log_id: str
-
-
-#: the columns of ``track_points`` in the order the bulk writers give them
-_WRITE_COLUMNS = ("log_pk", "seq", "time", "lat", "lon", "cell", "posterior", "credible_area_km2")
-_POINTS = TrackPoint.__table__
-_SQLITE_INSERT = (
-    f"INSERT INTO {_POINTS.name} ({', '.join(_WRITE_COLUMNS)}) VALUES ({', '.join('?' * len(_WRITE_COLUMNS))})"
-)
-#: PostgreSQL types of the point arrays (bound as array literals, see :func:`point_arrays`)
-_ARRAY_TYPES = {
-    "seq": ARRAY(Integer), "time": ARRAY(TIMESTAMP(timezone=True)), "lat": ARRAY(Float(53)),
-    "lon": ARRAY(Float(53)), "cell": ARRAY(Integer), "posterior": ARRAY(Float(53)),
-    "credible_area_km2": ARRAY(Float(53)),
+#: dtype of each packed column of ``tracks``
+DTYPES: dict[str, np.dtype[Any]] = {
+    "times": np.dtype("<i8"), "lat": np.dtype("<f8"), "lon": np.dtype("<f8"), "cells": np.dtype("<i4"),
+    "posterior": np.dtype("<f8"), "credible_area_km2": np.dtype("<f8"),
 }
+#: the columns of a ``tracks`` row besides ``log_pk``
+TRACK_COLUMNS = ("n_points", "first_time", "last_time", *DTYPES)
+_TRACKS = TrackRecord.__table__
+_ADD_TRACK = insert(_TRACKS)
+_EPOCH = np.datetime64(0, "us")
 
 
-def _times(track: Track) -> NDArray[np.str_]:
-    """The track's times as ISO strings to the microsecond (UTC, no zone)."""
-    return np.datetime_as_string(track.times.astype("datetime64[us]"), unit="us")
+def _utc(us: int) -> datetime:
+    return datetime.fromtimestamp(0, UTC) + (np.timedelta64(us, "us").item())
 
 
-def _literal(values: Iterable[str]) -> str:
-    return "{" + ",".join(values) + "}"
-
-
-def point_arrays(track: Track) -> dict[str, str]:
-    """The T + 1 points of ``track`` as PostgreSQL array literals, one bound parameter
-    ``p_<column>`` per column of :func:`points_from_arrays`: floats at full precision
-    (``repr`` round-trips), times as UTC."""
+def track_values(track: Track) -> dict[str, Any]:
+    """The ``tracks`` row of ``track`` (all of :data:`TRACK_COLUMNS`)."""
+    micros = (track.times.astype("datetime64[us]") - _EPOCH).astype("<i8")
+    columns = {
+        "times": micros, "lat": track.lat, "lon": track.lon, "cells": track.cells,
+        "posterior": track.posterior, "credible_area_km2": track.credible_area_km2,
+    }
     return {
-        "p_seq": _literal(map(str, range(track.n_points))),
-        "p_time": _literal(f"{t}+00" for t in _times(track).tolist()),
-        "p_lat": _literal(map(repr, track.lat.tolist())),
-        "p_lon": _literal(map(repr, track.lon.tolist())),
-        "p_cell": _literal(map(str, track.cells.tolist())),
-        "p_posterior": _literal(map(repr, track.posterior.tolist())),
-        "p_credible_area_km2": _literal(map(repr, track.credible_area_km2.tolist())),
+        "n_points": int(track.n_points),
+        "first_time": _utc(int(micros[0])),
+        "last_time": _utc(int(micros[-1])),
+        **{name: np.ascontiguousarray(values, dtype=DTYPES[name]).tobytes() for name, values in columns.items()},
     }
 
 
-def points_from_arrays(source: FromClause, log_pk: ColumnElement[int]) -> Insert:
-    """PostgreSQL: ``INSERT INTO track_points`` the points bound by :func:`point_arrays`, once
-    per row of ``source`` with its ``log_pk`` (a bound value, or the id a data-modifying CTE
-    returned: then the points are stored only if that statement wrote its row)."""
-    arrays = func.unnest(
-        *(cast(bindparam(f"p_{name}", type_=Text), type_) for name, type_ in _ARRAY_TYPES.items())
-    ).table_valued(*_ARRAY_TYPES, name="points").render_derived()
-    rows = select(log_pk, *(arrays.c[name] for name in _ARRAY_TYPES)).select_from(source).join(arrays, true())
-    return insert(_POINTS).from_select(list(_WRITE_COLUMNS), rows)
-
-
-_ONE = select(bindparam("log_pk", type_=BigInteger).label("log_pk")).subquery("one")
-#: one log's points in one statement: the server parses the rows from 7 array literals
-_PG_INSERT = points_from_arrays(_ONE, _ONE.c.log_pk)
-
-
 def write_track(session: Session, log_pk: int, track: Track) -> None:
-    """Insert the T + 1 points of ``track`` as ``track_points`` of log ``log_pk`` in the
-    session's transaction (not committed).
-
-    One upload stores about a hundred points, so this is the hot path of the fleet service:
-    the rows go to the driver in one call (SQLite ``executemany``, PostgreSQL one ``INSERT ..
-    SELECT unnest(..)`` of array literals) instead of through SQLAlchemy's per-row parameter
-    processing. The values are what the ORM would bind: times as UTC (SQLite: naive UTC text in
-    SQLAlchemy's DATETIME format, which :class:`service.db.UTCDateTime` reads back as aware
-    UTC), floats at full precision (``repr`` round-trips)."""
-    conn = session.connection()
-    dialect = conn.dialect.name
-    if dialect == "sqlite":
-        n = track.n_points
-        stamps = np.char.replace(_times(track), "T", " ").tolist()
-        conn.connection.driver_connection.executemany(
-            _SQLITE_INSERT,
-            zip([log_pk] * n, range(n), stamps, track.lat.tolist(), track.lon.tolist(), track.cells.tolist(),
-                track.posterior.tolist(), track.credible_area_km2.tolist(), strict=True),
-        )
-    elif dialect == "postgresql":
-        conn.execute(_PG_INSERT, {"log_pk": log_pk, **point_arrays(track)})
-    else:
-        raise NotImplementedError(f"unsupported database backend {dialect!r}")
+    """Insert ``track`` as the ``tracks`` row of log ``log_pk`` in the session's transaction
+    (not committed)."""
+    session.connection().execute(_ADD_TRACK, {"log_pk": log_pk, **track_values(track)})
 
 
-_POINT_COLUMNS = (
-    TrackPoint.time, TrackPoint.lat, TrackPoint.lon, TrackPoint.cell, TrackPoint.posterior,
-    TrackPoint.credible_area_km2, Log.log_id,
-)
+def track_from(source: FromClause, log_pk: ColumnElement[int]) -> Insert:
+    """``INSERT INTO tracks`` the values bound by :func:`track_params`, once per row of
+    ``source`` with its ``log_pk``: in a statement whose data-modifying CTE ``source`` returns
+    the log's id, the track is stored only if that CTE wrote its row."""
+    binds = [bindparam(f"t_{name}", type_=_TRACKS.c[name].type) for name in TRACK_COLUMNS]
+    return insert(_TRACKS).from_select(["log_pk", *TRACK_COLUMNS], select(log_pk, *binds).select_from(source))
+
+
+def track_params(track: Track) -> dict[str, Any]:
+    """The bound values of :func:`track_from` (``t_`` + the column: no clash with the names
+    of the statement's other parts)."""
+    return {f"t_{name}": value for name, value in track_values(track).items()}
+
+
+@dataclass(frozen=True)
+class Points:
+    """Track points as columns, in time order: shapes ``(n,)``."""
+
+    times: NDArray[np.datetime64]  #: datetime64[us], UTC
+    lat: NDArray[np.float64]  #: degrees
+    lon: NDArray[np.float64]  #: degrees
+    cells: NDArray[np.int64]
+    posterior: NDArray[np.float64]
+    credible_area_km2: NDArray[np.float64]
+    log_ids: NDArray[np.object_]  #: the log each point belongs to (str)
+
+    def __len__(self) -> int:
+        return int(self.times.size)
+
+    def datetimes(self) -> list[datetime]:
+        """The times as aware UTC datetimes."""
+        return [t.replace(tzinfo=UTC) for t in self.times.tolist()]
+
+    def at(self, index: int) -> dict[str, Any]:
+        """Point ``index`` as the fields of :class:`service.schemas.PointOut`."""
+        return {
+            "time": self.times[index].item().replace(tzinfo=UTC), "lat": float(self.lat[index]),
+            "lon": float(self.lon[index]), "cell": int(self.cells[index]),
+            "posterior": float(self.posterior[index]), "credible_area_km2": float(self.credible_area_km2[index]),
+        }
+
+
+def decode(rows: Sequence[Any], log_ids: Sequence[str]) -> Points:
+    """The points of ``tracks`` rows (anything with their packed columns), concatenated in
+    the order given; ``log_ids[i]`` labels the points of ``rows[i]``."""
+    cols = {
+        name: np.concatenate([np.frombuffer(getattr(r, name), dtype=dt) for r in rows]) if rows else np.empty(0, dt)
+        for name, dt in DTYPES.items()
+    }
+    counts = [int(r.n_points) for r in rows]
+    return Points(
+        times=cols["times"].astype("datetime64[us]"),
+        lat=cols["lat"].astype(np.float64), lon=cols["lon"].astype(np.float64),
+        cells=cols["cells"].astype(np.int64),
+        posterior=cols["posterior"].astype(np.float64),
+        credible_area_km2=cols["credible_area_km2"].astype(np.float64),
+        log_ids=np.repeat(np.array(list(log_ids), dtype=object), counts),
+    )
+
+
+def _select(points: Points, keep: NDArray[np.bool_] | NDArray[np.intp]) -> Points:
+    return Points(*(getattr(points, name)[keep] for name in Points.__dataclass_fields__))
 
 
 def read_track(
@@ -139,30 +147,49 @@ def read_track(
     log_pk: int | None = None,
     since: datetime | None = None,
     until: datetime | None = None,
-) -> list[StoredPoint]:
+) -> Points:
     """Track points of a drifter's processed logs in time order (one log with ``log_pk``),
-    optionally limited to ``since <= time <= until``."""
+    optionally limited to ``since <= time <= until``; points at the same time in log order
+    (start time, then storage order), each log's in sequence."""
     stmt = (
-        select(*_POINT_COLUMNS)
-        .join(Log, Log.id == TrackPoint.log_pk)
+        select(TrackRecord, Log.log_id)
+        .join(Log, Log.id == TrackRecord.log_pk)
         .where(Log.drifter_id == drifter_id, Log.status == LogStatus.done)
     )
     if log_pk is not None:
         stmt = stmt.where(Log.id == log_pk)
     if since is not None:
-        stmt = stmt.where(TrackPoint.time >= since)
+        stmt = stmt.where(TrackRecord.last_time >= since)
     if until is not None:
-        stmt = stmt.where(TrackPoint.time <= until)
-    stmt = stmt.order_by(TrackPoint.time, Log.start_time, Log.id, TrackPoint.seq)
-    return [StoredPoint(*row) for row in session.execute(stmt)]
+        stmt = stmt.where(TrackRecord.first_time <= until)
+    rows = session.execute(stmt.order_by(Log.start_time, Log.id)).all()
+    points = decode([r[0] for r in rows], [r[1] for r in rows])
+    order = np.argsort(points.times, kind="stable")
+    points = _select(points, order)
+    if since is not None or until is not None:
+        keep = np.ones(len(points), dtype=bool)
+        if since is not None:
+            keep &= points.times >= np.datetime64(since.astimezone(UTC).replace(tzinfo=None), "us")
+        if until is not None:
+            keep &= points.times <= np.datetime64(until.astimezone(UTC).replace(tzinfo=None), "us")
+        points = _select(points, keep)
+    return points
+
+
+def last_points(session: Session, log_pks: Sequence[int]) -> dict[int, dict[str, Any]]:
+    """The last point of each stored track among ``log_pks`` (as :meth:`Points.at`)."""
+    if not log_pks:
+        return {}
+    rows = session.execute(select(TrackRecord).where(TrackRecord.log_pk.in_(log_pks))).scalars()
+    return {r.log_pk: decode([r], [""]).at(-1) for r in rows}
 
 
 def _iso(t: datetime) -> str:
     return t.isoformat().replace("+00:00", "Z")
 
 
-def to_geojson(drifter_id: str, points: Sequence[StoredPoint]) -> dict[str, Any]:
-    coords = [[p.lon, p.lat] for p in points]
+def to_geojson(drifter_id: str, points: Points) -> dict[str, Any]:
+    coords = np.column_stack([points.lon, points.lat]).tolist()
     if len(coords) >= 2:
         geometry: dict[str, Any] | None = {"type": "LineString", "coordinates": coords}
     elif coords:
@@ -174,22 +201,25 @@ def to_geojson(drifter_id: str, points: Sequence[StoredPoint]) -> dict[str, Any]
         "geometry": geometry,
         "properties": {
             "drifter_id": drifter_id,
-            "datetimes": [_iso(p.time) for p in points],
-            "log_ids": [p.log_id for p in points],
-            "cells": [p.cell for p in points],
-            "posterior": [p.posterior for p in points],
-            "credible_area_km2": [p.credible_area_km2 for p in points],
+            "datetimes": [_iso(t) for t in points.datetimes()],
+            "log_ids": points.log_ids.tolist(),
+            "cells": points.cells.tolist(),
+            "posterior": points.posterior.tolist(),
+            "credible_area_km2": points.credible_area_km2.tolist(),
         },
     }
 
 
-def to_csv(points: Sequence[StoredPoint]) -> str:
+def to_csv(points: Points) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CSV_COLUMNS)
-    for p in points:
-        w.writerow((_iso(p.time), repr(p.lat), repr(p.lon), p.cell, repr(p.posterior),
-                    repr(p.credible_area_km2), p.log_id))
+    columns = (
+        map(_iso, points.datetimes()), map(repr, points.lat.tolist()), map(repr, points.lon.tolist()),
+        points.cells.tolist(), map(repr, points.posterior.tolist()), map(repr, points.credible_area_km2.tolist()),
+        points.log_ids.tolist(),
+    )
+    w.writerows(zip(*columns, strict=True))
     return buf.getvalue()
 
 
@@ -235,7 +265,7 @@ class GeoJSONResponse(JSONResponse):
     media_type = GEOJSON_MEDIA_TYPE
 
 
-def track_response(drifter_id: str, points: Sequence[StoredPoint], fmt: TrackFormat) -> Response:
+def track_response(drifter_id: str, points: Points, fmt: TrackFormat) -> Response:
     headers = {"Vary": "Accept"}
     if fmt is TrackFormat.csv:
         return Response(to_csv(points), media_type=CSV_MEDIA_TYPE, headers=headers)

@@ -31,7 +31,7 @@ from service.db import make_engine
 from service.keys import create_key
 from service.localserver import free_port
 from service.migrate import upgrade
-from service.models import Drifter, Log, LogStatus, Region, TrackPoint
+from service.models import Drifter, Log, LogStatus, Region, TrackRecord
 from service.sample import ensure_sample_model
 from service.settings import Settings
 
@@ -44,7 +44,7 @@ def stored(sessions, drifter_id: str) -> dict[str, object]:
     """What is stored for a drifter: its logs' statuses, track points, regions, last position."""
     with sessions() as s:
         statuses = list(s.scalars(select(Log.status).where(Log.drifter_id == drifter_id)))
-        points = s.scalar(select(func.count()).select_from(TrackPoint).join(Log).where(Log.drifter_id == drifter_id))
+        points = s.scalar(select(func.coalesce(func.sum(TrackRecord.n_points), 0)).join(Log).where(Log.drifter_id == drifter_id))
         regions = s.scalar(select(func.count()).select_from(Region).join(Log).where(Log.drifter_id == drifter_id))
         drifter = s.get(Drifter, drifter_id)
         last = drifter.last_time if drifter is not None else None

@@ -6,7 +6,7 @@ import anyio
 import pytest
 from sqlalchemy import func, select, update
 
-from service.models import Log, TrackPoint
+from service.models import Log, TrackRecord
 
 pytestmark = pytest.mark.anyio
 
@@ -16,7 +16,7 @@ def stored(app, drifter_id: str) -> tuple[int, int]:
     with app.state.services.sessions() as s:
         logs = s.scalar(select(func.count()).select_from(Log).where(Log.drifter_id == drifter_id))
         points = s.scalar(
-            select(func.count()).select_from(TrackPoint).join(Log, Log.id == TrackPoint.log_pk)
+            select(func.coalesce(func.sum(TrackRecord.n_points), 0)).join(Log, Log.id == TrackRecord.log_pk)
             .where(Log.drifter_id == drifter_id)
         )
     return logs, points

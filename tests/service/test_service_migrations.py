@@ -26,7 +26,8 @@ def test_migrations_match_the_models_and_round_trip(new_database):
             upgrade(engine)
             assert _diff(engine) == []
             tables = set(inspect(engine).get_table_names())
-            assert {"drifters", "logs", "track_points", "regions", "models", "jobs"} <= tables
+            assert {"drifters", "logs", "tracks", "regions", "models", "jobs"} <= tables
+            assert "track_points" not in tables
 
             cfg = alembic_config()
             with engine.begin() as conn:
@@ -45,7 +46,68 @@ def test_constraint_names_follow_the_naming_convention(database_url):
         insp = inspect(engine)
         uniques = {u["name"] for u in insp.get_unique_constraints("logs")}
         assert "uq_logs_drifter_id_log_id" in uniques
-        fks = {f["name"] for f in insp.get_foreign_keys("track_points")}
-        assert fks == {"fk_track_points_log_pk_logs"}
+        fks = {f["name"] for f in insp.get_foreign_keys("tracks")}
+        assert fks == {"fk_tracks_log_pk_logs"}
     finally:
         engine.dispose()
+
+
+def test_0004_packs_existing_track_points_and_unpacks_them_on_downgrade(new_database):
+    """Points stored one row each before revision 0004 read back through the API's reader after
+    it, bit for bit and to the microsecond, and go back to rows when it is undone."""
+    from datetime import UTC, datetime, timedelta
+
+    import numpy as np
+    import sqlalchemy as sa
+
+    from service.db import make_sessionmaker
+    from service.tracks import read_track
+
+    now = datetime(2024, 10, 17, 6, 0, 0, 1, tzinfo=UTC)
+    awkward = [1.0 / 3.0, 5e-324, 1.7976931348623157e308, 0.1 + 0.2]
+    points = [
+        {"log_pk": pk, "seq": k, "time": now + timedelta(hours=12 * k + pk, microseconds=7 * k),
+         "lat": 44.0 + awkward[k], "lon": -125.0 - k, "cell": 1000 * pk + k, "posterior": awkward[k],
+         "credible_area_km2": 10.0 * k}
+        for pk in (1, 2) for k in range(4)
+    ]
+    meta = sa.MetaData()
+    with new_database() as url:
+        engine = make_engine(url, pool_size=1)
+        try:
+            upgrade(engine, "0003")
+            meta.reflect(engine)
+            with engine.begin() as conn:
+                conn.execute(sa.insert(meta.tables["drifters"]), [{"id": "d", "created_at": now}])
+                conn.execute(sa.insert(meta.tables["logs"]), [
+                    {"id": pk, "drifter_id": "d", "log_id": f"log-{pk}", "content_sha256": "0" * 64, "raw": "{}",
+                     "received_at": now, "start_time": now + timedelta(hours=pk), "interval_s": 43200.0,
+                     "depth_m": 0.0, "n_steps": 3, "start_lat": 44.0, "start_lon": -125.0, "status": "done"}
+                    for pk in (1, 2)
+                ])
+                conn.execute(sa.insert(meta.tables["track_points"]), points)
+            upgrade(engine)
+            with make_sessionmaker(engine)() as s:
+                got = read_track(s, "d")
+            expected = sorted(points, key=lambda p: (p["time"], p["log_pk"]))
+            assert got.datetimes() == [p["time"] for p in expected]
+            for name in ("lat", "lon", "posterior", "credible_area_km2"):
+                assert getattr(got, name).tobytes() == np.array([p[name] for p in expected]).tobytes(), name
+            assert got.cells.tolist() == [p["cell"] for p in expected]
+            assert got.log_ids.tolist() == [f"log-{p['log_pk']}" for p in expected]
+
+            cfg = alembic_config()
+            with engine.begin() as conn:
+                cfg.attributes["connection"] = conn
+                command.downgrade(cfg, "0003")
+                back = conn.execute(sa.text(
+                    "SELECT log_pk, seq, time, lat, lon, cell, posterior, credible_area_km2 FROM track_points "
+                    "ORDER BY log_pk, seq"
+                )).all()
+            assert [(r.log_pk, r.seq, r.lat, r.lon, r.cell, r.posterior, r.credible_area_km2) for r in back] == [
+                (p["log_pk"], p["seq"], p["lat"], p["lon"], p["cell"], p["posterior"], p["credible_area_km2"])
+                for p in points
+            ]
+            assert "tracks" not in inspect(engine).get_table_names()
+        finally:
+            engine.dispose()

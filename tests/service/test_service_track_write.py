@@ -1,5 +1,5 @@
-"""The bulk writer of track points (SQLite executemany, PostgreSQL COPY) stores exactly what the
-track holds: every float bit for bit, every time to the second, read back through the ORM."""
+"""A stored track (one ``tracks`` row of packed arrays) holds exactly what the localized track
+held: every float bit for bit, every time to the microsecond, read back through the ORM."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ def _track(n: int) -> Track:
     post = np.concatenate([awkward, rng.random(n - awkward.size)])
     return Track(
         log_id="bulk",
-        times=np.datetime64("2024-10-17T06:00:00") + np.arange(n) * np.timedelta64(43_199, "s"),
+        times=np.datetime64("2024-10-17T06:00:00.000001") + np.arange(n) * np.timedelta64(43_199_000_007, "us"),
         cells=rng.integers(0, 1_000_000, n),
         lon=-125.0 + rng.random(n),
         lat=np.nextafter(44.0 + rng.random(n), 90.0),
@@ -32,7 +32,7 @@ def _track(n: int) -> Track:
     )
 
 
-def test_bulk_written_points_read_back_exactly(fresh_services):
+def test_stored_points_read_back_exactly(fresh_services):
     track = _track(101)
     now = datetime(2024, 10, 20, tzinfo=UTC)
     with fresh_services.sessions() as s:
@@ -49,9 +49,9 @@ def test_bulk_written_points_read_back_exactly(fresh_services):
         points = read_track(s, "d-1", log_pk=log_pk)
     assert len(points) == track.n_points
     expected_times = [t.replace(tzinfo=UTC) for t in track.times.astype("datetime64[us]").tolist()]
-    assert [p.time for p in points] == expected_times
+    assert points.datetimes() == expected_times
     for name, column in (("lat", track.lat), ("lon", track.lon), ("posterior", track.posterior),
                          ("credible_area_km2", track.credible_area_km2)):
-        got = np.array([getattr(p, name) for p in points])
-        assert got.tobytes() == column.tobytes(), name  # bit for bit, subnormals included
-    assert [p.cell for p in points] == track.cells.tolist()
+        assert getattr(points, name).tobytes() == column.tobytes(), name  # bit for bit, subnormals included
+    assert points.cells.tolist() == track.cells.tolist()
+    assert points.log_ids.tolist() == ["bulk"] * track.n_points
