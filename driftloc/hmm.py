@@ -1041,7 +1041,8 @@ def _summarise(
 
     After the division (its own loop, vectorised) one pass takes the sum, the number of positive
     values and the largest (four partial sums and maxima: no chain of dependent additions),
-    and another collects the values within :data:`_CRED_STEP` of the largest. From these the
+    and another collects the values within :data:`_CRED_STEP` of the largest (a dozen or so of
+    the ~1,600 on the sample: a predictable branch beats writing every value). From these the
     largest is picked one at a time (lowest cell first among ties: the stable order of
     :func:`credible_region`), so the running sum is exactly the start of the fully sorted
     cumulative sum; the first pick is the MAP cell. When that sum crosses the level within
@@ -1088,11 +1089,12 @@ def _summarise(
         return
     cut = vmax * _CRED_STEP
     q = 0
-    for k in range(np.uint64(lo), np.uint64(hi)):  # candidates, in cell order (branch-free)
+    for k in range(np.uint64(lo), np.uint64(hi)):  # candidates, in cell order: a few (a branch)
         v = row[k]
-        top[q] = v
-        pos[q] = k
-        q += 1 if (v >= cut and v > 0.0) else 0
+        if v >= cut and v > 0.0:
+            top[q] = v
+            pos[q] = k
+            q += 1
     tol = 4.0 * (m + 2) * _EPS * total
     thr = level * total * (1.0 - 1e-12)
     run = 0.0
