@@ -1547,8 +1547,15 @@ class _Summaries:
         )
 
 
+_areas_km2: weakref.WeakKeyDictionary[CellGrid, NDArray[np.float64]] = weakref.WeakKeyDictionary()
+
+
 def _area_km2(grid: CellGrid) -> NDArray[np.float64]:
-    return np.ascontiguousarray(grid.area_m2 / 1e6, dtype=np.float64)
+    """``(N,)`` cell areas in km^2, computed once per grid (the kernels only read it)."""
+    area = _areas_km2.get(grid)
+    if area is None:
+        area = _areas_km2[grid] = np.ascontiguousarray(grid.area_m2 / 1e6, dtype=np.float64)
+    return area
 
 
 def _normalise_rows(block: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -1711,10 +1718,21 @@ def _fused(
         assert vres is not None
         path = vres.path
     if path is not None:
-        inside = (path >= win[:, 0]) & (path < win[:, 1])
-        summ.path_prob = np.where(inside, alphas[np.arange(T + 1), path], 0.0)
+        summ.path_prob = _path_marginals(alphas, win, path)
     dense = alphas.astype(np.float32) if marginals else None
     return vres, summ.posterior(log_lik, final, dense)
+
+
+@numba.njit(cache=True, nogil=True)
+def _path_marginals(gam, win, path):  # pragma: no cover - jit
+    """``(T + 1,)`` float64 ``gam[t, path[t]]``, 0 where the cell lies outside the row's
+    window ``win[t]`` (the rows hold stale values there)."""
+    out = np.zeros(path.size, dtype=np.float64)
+    for t in range(path.size):
+        j = path[t]
+        if win[t, 0] <= j < win[t, 1]:
+            out[t] = gam[t, j]
+    return out
 
 
 def _stack_weights(succ: Sequence[Successors]) -> NDArray[np.float64]:

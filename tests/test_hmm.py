@@ -1104,3 +1104,19 @@ def test_fused_plan_is_kept_per_record_only_for_single_record_logs() -> None:
     np.testing.assert_array_equal(two.ptr, ptr)
     np.testing.assert_array_equal(two.code, code)
     np.testing.assert_array_equal(two.logp_error, [hmm.successors(r).logp_error for r in (0, 2)])
+
+
+def test_path_marginals_read_inside_the_windows_only() -> None:
+    """The marginal of a path's cell is read from its row inside the row's window, 0 outside
+    (where a reused buffer holds stale values); cell areas are computed once per grid."""
+    import driftloc.hmm as H
+
+    rng = np.random.default_rng(3)
+    gam = rng.random((6, 10))
+    win = np.array([[0, 10], [2, 5], [3, 4], [0, 0], [9, 10], [4, 8]], dtype=np.int64)
+    path = np.array([7, 4, 5, 0, 9, 3], dtype=np.int64)
+    expect = [gam[t, j] if win[t, 0] <= j < win[t, 1] else 0.0 for t, j in enumerate(path)]
+    np.testing.assert_array_equal(H._path_marginals(gam, win, path), expect)
+    grid = regular_grid(2, 3)
+    assert H._area_km2(grid) is H._area_km2(grid)
+    np.testing.assert_array_equal(H._area_km2(grid), grid.area_m2 / 1e6)
