@@ -108,7 +108,9 @@ _REGIONS = Region.__table__
 _ADD_DRIFTER = {
     name: dialect(_DRIFTERS).on_conflict_do_nothing(index_elements=["id"]) for name, dialect in DIALECT_INSERTS.items()
 }
-_FLIP = update(_LOGS).where(_LOGS.c.id == bindparam("b_id"), _LOGS.c.lease_token == bindparam("b_token"))
+#: the log ``b_id`` while the lease ``b_token`` holds it
+_LEASE_HOLDS = and_(_LOGS.c.id == bindparam("b_id"), _LOGS.c.lease_token == bindparam("b_token"))
+_FLIP = update(_LOGS).where(_LEASE_HOLDS)
 _ADD_LOG = insert(_LOGS).returning(_LOGS.c.id)
 _ADD_REGION = insert(_REGIONS)
 _DRIFTER_IS_BEHIND = and_(
@@ -155,8 +157,7 @@ _PG_RECEIVE = (
     .add_cte(_PG_NEW_DRIFTER)
 )
 _PG_OUTCOME = (
-    update(_LOGS).where(_LOGS.c.id == bindparam("b_id"), _LOGS.c.lease_token == bindparam("b_token"))
-    .values(_binds(_LOGS, _OUTCOME_COLUMNS)).returning(_LOGS.c.id).cte("outcome")
+    update(_LOGS).where(_LEASE_HOLDS).values(_binds(_LOGS, _OUTCOME_COLUMNS)).returning(_LOGS.c.id).cte("outcome")
 )
 _PG_LEASE_HELD = exists(select(_PG_OUTCOME.c.id))
 #: flip the log to done if we still hold its lease and, only then, store its track, its
