@@ -12,6 +12,7 @@ from fastapi import FastAPI
 
 import driftloc
 from service import errors
+from service.affinity import pin_worker
 from service.auth import AuthMiddleware
 from service.bodylimit import BodyLimitMiddleware
 from service.db import make_engine, make_sessionmaker
@@ -47,6 +48,18 @@ def make_services(settings: Settings) -> Services:
         ),
         keys=KeyStore(sessions, ttl_s=settings.api_key_cache_s),
     )
+
+
+def create_worker_app() -> FastAPI:
+    """The app of one ``driftloc-service serve`` worker process (uvicorn's factory): pinned to
+    its share of the CPUs first when :attr:`Settings.should_pin_workers`
+    (:mod:`service.affinity`), running as many localizations at once as it has CPUs."""
+    settings = get_settings()
+    if settings.should_pin_workers:
+        cpus = pin_worker(settings.workers)
+        if cpus is not None and settings.localize_concurrency is None:
+            settings = settings.model_copy(update={"localize_concurrency": len(cpus)})
+    return create_app(settings)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -57,7 +57,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     workers = args.workers or settings.workers
     os.environ["DRIFTLOC_WORKERS"] = str(workers)  # the worker processes share the CPUs by it
     uvicorn.run(
-        "service.app:create_app", factory=True, host=args.host, port=args.port,
+        "service.app:create_worker_app", factory=True, host=args.host, port=args.port,
         workers=workers, access_log=not args.no_access_log,
         log_level=args.log_level,
     )

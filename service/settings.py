@@ -42,6 +42,10 @@ class Settings(BaseSettings):
         None, ge=1, description="localizations running at once per process; the other ingest "
         "threads do their database work meanwhile (default: CPUs / workers, at least 1)"
     )
+    pin_workers: bool | None = Field(
+        None, description="pin each `serve` worker process to its own share of the CPUs "
+        "(default: when there are several workers and at least as many CPUs)"
+    )
     numba_threads: int = Field(
         1, ge=1, description="numba threads per localization (parallelism comes from "
         "concurrent requests; raise it for very large models)"
@@ -155,6 +159,12 @@ class Settings(BaseSettings):
         if self.localize_concurrency is not None:
             return self.localize_concurrency
         return max(1, len(os.sched_getaffinity(0)) // self.workers)
+
+    @property
+    def should_pin_workers(self) -> bool:
+        if self.pin_workers is not None:
+            return self.pin_workers
+        return 1 < self.workers <= len(os.sched_getaffinity(0))
 
     @property
     def should_bootstrap(self) -> bool:

@@ -1,0 +1,79 @@
+"""Worker CPU affinity: the shares of the CPUs, the slot each worker claims, and a real
+``serve --workers 2`` whose workers run on different CPUs."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from service import affinity
+from service.localserver import running_service
+from service.settings import Settings
+
+
+@given(n_cpus=st.integers(1, 64), data=st.data())
+def test_shares_are_disjoint_non_empty_and_cover_every_cpu(n_cpus, data):
+    cpus = sorted(data.draw(st.sets(st.integers(0, 255), min_size=n_cpus, max_size=n_cpus)))
+    parts = data.draw(st.integers(1, n_cpus))
+    shares = [affinity.share(cpus, k, parts) for k in range(parts)]
+    assert all(shares)
+    assert set().union(*shares) == set(cpus)
+    assert sum(len(s) for s in shares) == len(cpus)  # disjoint
+    assert max(map(len, shares)) - min(map(len, shares)) <= 1
+
+
+def test_share_refuses_impossible_requests():
+    with pytest.raises(ValueError, match="empty"):
+        affinity.share([0, 1], 0, 3)
+    with pytest.raises(ValueError, match="does not exist"):
+        affinity.share([0, 1], 2, 2)
+
+
+def test_each_claim_takes_the_next_free_slot_and_a_released_one_is_taken_again(tmp_path: Path):
+    held_before = len(affinity._held)
+    try:
+        assert affinity.claim_slot(tmp_path, 2) == 0
+        assert affinity.claim_slot(tmp_path, 2) == 1
+        assert affinity.claim_slot(tmp_path, 2) is None  # all held
+        affinity._held.pop(held_before).close()  # the holder of slot 0 dies
+        assert affinity.claim_slot(tmp_path, 2) == 0
+    finally:
+        while len(affinity._held) > held_before:
+            affinity._held.pop().close()
+
+
+def test_pinning_is_on_by_default_only_for_several_workers_on_enough_cpus(monkeypatch):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
+    assert not Settings(workers=1, _env_file=None).should_pin_workers
+    assert Settings(workers=2, _env_file=None).should_pin_workers
+    assert Settings(workers=4, _env_file=None).should_pin_workers
+    assert not Settings(workers=5, _env_file=None).should_pin_workers
+    assert not Settings(workers=2, pin_workers=False, _env_file=None).should_pin_workers
+
+
+def _allowed(pid: int) -> str:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("Cpus_allowed_list:"):
+            return line.split(":", 1)[1].strip()
+    raise AssertionError("no Cpus_allowed_list")
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs")
+def test_two_served_workers_run_on_different_cpus(tmp_path: Path):
+    env = {
+        **os.environ, "DRIFTLOC_DATABASE_URL": f"sqlite:///{tmp_path / 'fleet.db'}",
+        "DRIFTLOC_MODEL_DIR": str(tmp_path / "models"), "DRIFTLOC_RECOVERY_INTERVAL_S": "0",
+    }
+    env.pop("DRIFTLOC_PIN_WORKERS", None)
+    with running_service(env, workers=2, cwd=tmp_path) as svc:
+        children = [
+            int(p) for p in Path(f"/proc/{svc.pid}/task/{svc.pid}/children").read_text().split()
+            if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()
+        ]
+        assert len(children) == 2
+        allowed = {_allowed(pid) for pid in children}
+    assert len(allowed) == 2, allowed  # one CPU each, not the same
