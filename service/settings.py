@@ -44,7 +44,7 @@ class Settings(BaseSettings):
     )
     pin_workers: bool | None = Field(
         None, description="pin each `serve` worker process to its own share of the CPUs "
-        "(default: when there are several workers and at least as many CPUs)"
+        "(default: on a server database, when there are several workers and at least as many CPUs)"
     )
     numba_threads: int = Field(
         1, ge=1, description="numba threads per localization (parallelism comes from "
@@ -162,9 +162,12 @@ class Settings(BaseSettings):
 
     @property
     def should_pin_workers(self) -> bool:
+        """:attr:`pin_workers`; by default not on SQLite: a worker waiting for the other's write
+        lock sleeps in SQLite's busy handler, and pinned, its core then idles (60-s soaks on 2
+        cores: 45 % idle and 127 uploads/s pinned, 7 % and 169/s unpinned)."""
         if self.pin_workers is not None:
             return self.pin_workers
-        return 1 < self.workers <= len(os.sched_getaffinity(0))
+        return not self.is_sqlite and 1 < self.workers <= len(os.sched_getaffinity(0))
 
     @property
     def should_bootstrap(self) -> bool:

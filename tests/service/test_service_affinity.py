@@ -46,13 +46,16 @@ def test_each_claim_takes_the_next_free_slot_and_a_released_one_is_taken_again(t
             affinity._held.pop().close()
 
 
-def test_pinning_is_on_by_default_only_for_several_workers_on_enough_cpus(monkeypatch):
+def test_pinning_is_on_by_default_only_for_several_workers_on_enough_cpus_of_a_server_database(monkeypatch):
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
-    assert not Settings(workers=1, _env_file=None).should_pin_workers
-    assert Settings(workers=2, _env_file=None).should_pin_workers
-    assert Settings(workers=4, _env_file=None).should_pin_workers
-    assert not Settings(workers=5, _env_file=None).should_pin_workers
-    assert not Settings(workers=2, pin_workers=False, _env_file=None).should_pin_workers
+    pg = "postgresql+psycopg://u@h:5432/db"
+    assert not Settings(workers=1, database_url=pg, _env_file=None).should_pin_workers
+    assert Settings(workers=2, database_url=pg, _env_file=None).should_pin_workers
+    assert Settings(workers=4, database_url=pg, _env_file=None).should_pin_workers
+    assert not Settings(workers=5, database_url=pg, _env_file=None).should_pin_workers
+    assert not Settings(workers=2, database_url=pg, pin_workers=False, _env_file=None).should_pin_workers
+    assert not Settings(workers=2, database_url="sqlite:///f.db", _env_file=None).should_pin_workers
+    assert Settings(workers=2, database_url="sqlite:///f.db", pin_workers=True, _env_file=None).should_pin_workers
 
 
 def _allowed(pid: int) -> str:
@@ -68,7 +71,7 @@ def test_two_served_workers_run_on_different_cpus(tmp_path: Path):
         **os.environ, "DRIFTLOC_DATABASE_URL": f"sqlite:///{tmp_path / 'fleet.db'}",
         "DRIFTLOC_MODEL_DIR": str(tmp_path / "models"), "DRIFTLOC_RECOVERY_INTERVAL_S": "0",
     }
-    env.pop("DRIFTLOC_PIN_WORKERS", None)
+    env["DRIFTLOC_PIN_WORKERS"] = "true"  # (not the default on SQLite)
     with running_service(env, workers=2, cwd=tmp_path) as svc:
         children = [
             int(p) for p in Path(f"/proc/{svc.pid}/task/{svc.pid}/children").read_text().split()
