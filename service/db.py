@@ -3,6 +3,9 @@ type, engine and session factories, and the few dialect differences the service 
 
 from __future__ import annotations
 
+import fcntl
+import os
+
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -74,6 +77,70 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.close()
 
 
+class _WriterQueue:
+    """Writers of one SQLite file queue on an ``flock`` of ``<file>-writers.lock`` before they
+    take SQLite's write lock, one lock file descriptor per connection (so threads of one
+    process exclude each other too); released when the transaction ends.
+
+    Why: a writer that finds SQLite's lock taken sleeps in SQLite's busy handler (1, 2, 5, 10,
+    ... 100 ms) however soon the lock is free; with two worker processes a third of the CPU then
+    idled (SQLite soak, 2 cores). ``flock`` wakes the next writer as soon as the lock is given
+    back."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self._fds: dict[int, int] = {}  # id(dbapi connection) -> lock fd
+        self._held: set[int] = set()
+
+    def connect(self, dbapi_conn: Any, _record: Any) -> None:
+        self._fds[id(dbapi_conn)] = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+
+    def close(self, dbapi_conn: Any, _record: Any) -> None:
+        fd = self._fds.pop(id(dbapi_conn), None)
+        self._held.discard(id(dbapi_conn))
+        if fd is not None:
+            os.close(fd)
+
+    def begin(self, conn: Any) -> None:
+        dbapi_conn = conn.connection.dbapi_connection
+        fd = self._fds[id(dbapi_conn)]
+        fcntl.flock(fd, fcntl.LOCK_EX)  # blocks this thread only (the GIL is released)
+        self._held.add(id(dbapi_conn))
+        try:
+            _sqlite_begin(conn)
+        except BaseException:
+            self.release(dbapi_conn)
+            raise
+
+    def release(self, dbapi_conn: Any) -> None:
+        raw = getattr(dbapi_conn, "dbapi_connection", dbapi_conn)  # the pool's proxy, or the driver's
+        if id(raw) in self._held:
+            self._held.discard(id(raw))
+            fcntl.flock(self._fds[id(raw)], fcntl.LOCK_UN)
+
+    def install(self, engine: Engine) -> None:
+        dialect = engine.dialect
+        do_commit, do_rollback = dialect.do_commit, dialect.do_rollback
+
+        def commit(dbapi_conn: Any) -> None:
+            try:
+                do_commit(dbapi_conn)
+            finally:
+                self.release(dbapi_conn)
+
+        def rollback(dbapi_conn: Any) -> None:
+            try:
+                do_rollback(dbapi_conn)
+            finally:
+                self.release(dbapi_conn)
+
+        dialect.do_commit = commit  # type: ignore[method-assign]
+        dialect.do_rollback = rollback  # type: ignore[method-assign]
+        event.listen(engine, "connect", self.connect)
+        event.listen(engine, "close", self.close)
+        event.listen(engine, "begin", self.begin)
+
+
 def _sqlite_begin(conn: Any) -> None:
     # Take the write lock up front: a deferred transaction that reads and then writes fails with
     # SQLITE_BUSY (no retry) when another writer committed in between, whatever the timeout.
@@ -92,7 +159,10 @@ def make_engine(url: str, *, pool_size: int = 8) -> Engine:
             url, connect_args={"check_same_thread": False, "timeout": 30}, **pooling
         )
         event.listen(engine, "connect", _sqlite_pragmas)
-        event.listen(engine, "begin", _sqlite_begin)
+        if memory:
+            event.listen(engine, "begin", _sqlite_begin)
+        else:
+            _WriterQueue(f"{make_url(url).database}-writers.lock").install(engine)
         return engine
     engine = create_engine(url, pool_size=pool_size, max_overflow=pool_size)
     _ping_when_idle(engine)
