@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import fcntl
 import os
-
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
