@@ -40,7 +40,7 @@ import uuid
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from typing import Any, Literal
 
 import numba
@@ -74,7 +74,7 @@ from service.keys import authenticate
 from service.models import Drifter, Log, LogStatus, ModelRecord, Region
 from service.registry import MODEL_COVERS, LoadedModel, ModelRegistry
 from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, end_time, log_path
-from service.tracks import track_from, track_params, write_track
+from service.tracks import point_at, track_from, track_params, write_track
 
 log = logging.getLogger(__name__)
 
@@ -570,10 +570,6 @@ def _release(session: Session, row: Log, token: str) -> None:
             session.rollback()
 
 
-def _utc(t: np.datetime64) -> datetime:
-    return t.astype("datetime64[us]").item().replace(tzinfo=UTC)
-
-
 def _store_track(
     session: Session,
     row: Log,
@@ -582,10 +578,7 @@ def _store_track(
     loaded: LoadedModel,
     track: Track,
 ) -> LogOut:
-    last = PointOut(
-        time=_utc(track.times[-1]), lat=float(track.lat[-1]), lon=float(track.lon[-1]), cell=int(track.cells[-1]),
-        posterior=float(track.posterior[-1]), credible_area_km2=float(track.credible_area_km2[-1]),
-    )
+    last = PointOut(**point_at(track, -1))
     groups = loaded.model.groups
     absorption = (
         dict(zip(track.attractor_labels or (), np.asarray(track.absorption).ravel().tolist(), strict=True))

@@ -51,8 +51,19 @@ _ADD_TRACK = insert(_TRACKS)
 _EPOCH = np.datetime64(0, "us")
 
 
-def _utc(us: int) -> datetime:
-    return datetime.fromtimestamp(0, UTC) + (np.timedelta64(us, "us").item())
+def utc(t: np.datetime64) -> datetime:
+    """A numpy UTC time (any unit) as an aware datetime, to the microsecond."""
+    return t.astype("datetime64[us]").item().replace(tzinfo=UTC)
+
+
+def point_at(track: Track | Points, index: int) -> dict[str, Any]:
+    """Point ``index`` of a localized or a stored track as the fields of
+    :class:`service.schemas.PointOut`."""
+    return {
+        "time": utc(track.times[index]), "lat": float(track.lat[index]), "lon": float(track.lon[index]),
+        "cell": int(track.cells[index]), "posterior": float(track.posterior[index]),
+        "credible_area_km2": float(track.credible_area_km2[index]),
+    }
 
 
 def track_values(track: Track) -> dict[str, Any]:
@@ -64,8 +75,8 @@ def track_values(track: Track) -> dict[str, Any]:
     }
     return {
         "n_points": int(track.n_points),
-        "first_time": _utc(int(micros[0])),
-        "last_time": _utc(int(micros[-1])),
+        "first_time": utc(track.times[0]),
+        "last_time": utc(track.times[-1]),
         **{name: np.ascontiguousarray(values, dtype=DTYPES[name]).tobytes() for name, values in columns.items()},
     }
 
@@ -108,14 +119,6 @@ class Points:
     def datetimes(self) -> list[datetime]:
         """The times as aware UTC datetimes."""
         return [t.replace(tzinfo=UTC) for t in self.times.tolist()]
-
-    def at(self, index: int) -> dict[str, Any]:
-        """Point ``index`` as the fields of :class:`service.schemas.PointOut`."""
-        return {
-            "time": self.times[index].item().replace(tzinfo=UTC), "lat": float(self.lat[index]),
-            "lon": float(self.lon[index]), "cell": int(self.cells[index]),
-            "posterior": float(self.posterior[index]), "credible_area_km2": float(self.credible_area_km2[index]),
-        }
 
 
 def decode(rows: Sequence[Any], log_ids: Sequence[str]) -> Points:
@@ -177,11 +180,11 @@ def read_track(
 
 
 def last_points(session: Session, log_pks: Sequence[int]) -> dict[int, dict[str, Any]]:
-    """The last point of each stored track among ``log_pks`` (as :meth:`Points.at`)."""
+    """The last point of each stored track among ``log_pks`` (as :func:`point_at`)."""
     if not log_pks:
         return {}
     rows = session.execute(select(TrackRecord).where(TrackRecord.log_pk.in_(log_pks))).scalars()
-    return {r.log_pk: decode([r], [""]).at(-1) for r in rows}
+    return {r.log_pk: point_at(decode([r], [""]), -1) for r in rows}
 
 
 def _iso(t: datetime) -> str:
