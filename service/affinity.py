@@ -8,25 +8,18 @@ own core's cache warm. Measured on 2 cores with 2 workers (``bench/service_load.
 PostgreSQL, pinned and unpinned runs taking turns): 175 / 123 / 207 against 106 / 96 / 121
 uploads/s, server CPU per upload 7.5-9.1 against 9.2-11.5 ms.
 
-A worker finds its index by taking the first free slot of a set of lock files (one per
-worker, in a directory named after the supervising process): the lock is held for the
-worker's life, so a worker that uvicorn restarts after a crash takes the slot (and CPUs) its
-predecessor left.
+Each worker's share follows its slot (:mod:`service.slots`), so a worker that uvicorn restarts
+after a crash gets the CPUs its predecessor had.
 """
 
 from __future__ import annotations
 
-import fcntl
 import logging
 import os
-import tempfile
-from pathlib import Path
-from typing import IO
+
+from service.slots import WorkerSlot
 
 log = logging.getLogger(__name__)
-
-#: the slot lock of this process, held while it lives (module state: one per process)
-_held: list[IO[bytes]] = []
 
 
 def available_cpus() -> list[int]:
@@ -46,35 +39,13 @@ def share(cpus: list[int], index: int, parts: int) -> set[int]:
     return set(cpus[start : start + base + (1 if index < extra else 0)])
 
 
-def claim_slot(directory: Path, slots: int) -> int | None:
-    """Take the first free one of ``slots`` lock files in ``directory`` and hold it for the
-    life of the process; its index, or ``None`` if all are held."""
-    directory.mkdir(parents=True, exist_ok=True)
-    for index in range(slots):
-        f = (directory / f"worker-{index}.lock").open("ab")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
-            continue
-        _held.append(f)
-        return index
-    return None
-
-
-def pin_worker(workers: int, *, group: str | None = None) -> set[int] | None:
-    """Pin this worker process (one of ``workers`` started by the same supervisor) to its
-    share of the available CPUs; the CPUs, or ``None`` when not pinned (one worker, more
-    workers than CPUs, or no free slot)."""
+def pin_worker(slot: WorkerSlot) -> set[int] | None:
+    """Pin this worker process to the share of the available CPUs of its ``slot``; the CPUs,
+    or ``None`` when not pinned (more workers than CPUs)."""
     cpus = available_cpus()
-    if workers < 2 or workers > len(cpus):
+    if slot.workers > len(cpus):
         return None
-    directory = Path(tempfile.gettempdir()) / f"driftloc-workers-{group or os.getppid()}"
-    index = claim_slot(directory, workers)
-    if index is None:
-        log.warning("no free worker slot in %s: this worker is not pinned", directory)
-        return None
-    mine = share(cpus, index, workers)
+    mine = share(cpus, slot.index, slot.workers)
     os.sched_setaffinity(0, mine)
-    log.info("worker %d of %d pinned to CPUs %s", index, workers, sorted(mine))
+    log.info("worker %d of %d pinned to CPUs %s", slot.index, slot.workers, sorted(mine))
     return mine

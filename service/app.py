@@ -14,6 +14,7 @@ import driftloc
 from service import errors
 from service.affinity import pin_worker
 from service.auth import AuthMiddleware
+from service.balance import LoadBoard, RebalanceMiddleware
 from service.bodylimit import BodyLimitMiddleware
 from service.db import make_engine, make_sessionmaker
 from service.deps import Services, check_policies
@@ -24,6 +25,7 @@ from service.recovery import RecoveryLoop
 from service.registry import ModelCache, ModelRegistry
 from service.routers import dashboard, drifters, health, jobs, logs, models
 from service.settings import Settings, get_settings
+from service.slots import worker_slot
 
 log = logging.getLogger(__name__)
 
@@ -51,15 +53,21 @@ def make_services(settings: Settings) -> Services:
 
 
 def create_worker_app() -> FastAPI:
-    """The app of one ``driftloc-service serve`` worker process (uvicorn's factory): pinned to
-    its share of the CPUs first when :attr:`Settings.should_pin_workers`
-    (:mod:`service.affinity`), running as many localizations at once as it has CPUs."""
+    """The app of one ``driftloc-service serve`` worker process (uvicorn's factory). With
+    several workers, each takes its slot (:mod:`service.slots`), is pinned to its share of the
+    CPUs first when :attr:`Settings.should_pin_workers` (:mod:`service.affinity`), running as
+    many localizations at once as it has CPUs, and moves keep-alive clients to less busy
+    workers when :attr:`Settings.rebalance_connections` (:mod:`service.balance`)."""
     settings = get_settings()
-    if settings.should_pin_workers:
-        cpus = pin_worker(settings.workers)
+    slot = worker_slot(settings.workers)
+    if slot is not None and settings.should_pin_workers:
+        cpus = pin_worker(slot)
         if cpus is not None and settings.localize_concurrency is None:
             settings = settings.model_copy(update={"localize_concurrency": len(cpus)})
-    return create_app(settings)
+    app = create_app(settings)
+    if slot is not None and settings.rebalance_connections:
+        app.add_middleware(RebalanceMiddleware, board=LoadBoard.for_slot(slot))  # outermost
+    return app
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -3,6 +3,7 @@ the tests that need a real server (not part of serving)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -67,6 +68,22 @@ class LocalService:
     def stderr(self) -> str:
         return self.stderr_path.read_text(errors="replace")
 
+    @property
+    def port(self) -> int:
+        return int(self.base_url.rsplit(":", 1)[1])
+
+    def worker_pids(self) -> list[int]:
+        """The uvicorn worker processes serving requests (not multiprocessing's helpers); just
+        the server itself when it runs one worker."""
+        workers = [p for p in _children(self.pid) if b"spawn_main" in _cmdline(p)]
+        return workers or [self.pid]
+
+    def worker_connections(self) -> dict[int, int]:
+        """Established client connections to the service's port held by each worker process."""
+        held = {pid: _socket_inodes(pid) for pid in self.worker_pids()}
+        established = _established_inodes(self.port)
+        return {pid: len(inodes & established) for pid, inodes in held.items()}
+
     def bootstrap_key(self) -> str | None:
         """The admin key a first start printed (embedded default), if it did."""
         m = _ADMIN_KEY.search(self.stderr())
@@ -78,6 +95,34 @@ def _children(pid: int) -> list[int]:
         return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     except OSError:
         return []
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def _socket_inodes(pid: int) -> set[int]:
+    """Inodes of the sockets process ``pid`` has open."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            target = os.readlink(fd)
+            if target.startswith("socket:["):
+                inodes.add(int(target[8:-1]))
+    return inodes
+
+
+def _established_inodes(port: int) -> set[int]:
+    """Inodes of the established IPv4 TCP sockets whose local port is ``port``."""
+    inodes = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if int(fields[1].rsplit(":", 1)[1], 16) == port and fields[3] == "01":  # TCP_ESTABLISHED
+            inodes.add(int(fields[9]))
+    return inodes
 
 
 def process_cpu_seconds(pid: int) -> float | None:

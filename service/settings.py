@@ -46,6 +46,10 @@ class Settings(BaseSettings):
         None, description="pin each `serve` worker process to its own share of the CPUs "
         "(default: on a server database, when there are several workers and at least as many CPUs)"
     )
+    rebalance_connections: bool = Field(
+        True, description="with several `serve` workers, a worker serving more than its share of the "
+        "requests in flight answers `Connection: close` so the client reconnects to a less busy one"
+    )
     numba_threads: int = Field(
         1, ge=1, description="numba threads per localization (parallelism comes from "
         "concurrent requests; raise it for very large models)"

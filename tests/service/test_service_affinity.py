@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from service import affinity
+from service import affinity, slots
 from service.localserver import running_service
 from service.settings import Settings
 
@@ -34,16 +34,16 @@ def test_share_refuses_impossible_requests():
 
 
 def test_each_claim_takes_the_next_free_slot_and_a_released_one_is_taken_again(tmp_path: Path):
-    held_before = len(affinity._held)
+    held_before = len(slots._held)
     try:
-        assert affinity.claim_slot(tmp_path, 2) == 0
-        assert affinity.claim_slot(tmp_path, 2) == 1
-        assert affinity.claim_slot(tmp_path, 2) is None  # all held
-        affinity._held.pop(held_before).close()  # the holder of slot 0 dies
-        assert affinity.claim_slot(tmp_path, 2) == 0
+        assert slots.claim_slot(tmp_path, 2) == 0
+        assert slots.claim_slot(tmp_path, 2) == 1
+        assert slots.claim_slot(tmp_path, 2) is None  # all held
+        slots._held.pop(held_before).close()  # the holder of slot 0 dies
+        assert slots.claim_slot(tmp_path, 2) == 0
     finally:
-        while len(affinity._held) > held_before:
-            affinity._held.pop().close()
+        while len(slots._held) > held_before:
+            slots._held.pop().close()
 
 
 def test_pinning_is_on_by_default_only_for_several_workers_on_enough_cpus_of_a_server_database(monkeypatch):
@@ -73,10 +73,7 @@ def test_two_served_workers_run_on_different_cpus(tmp_path: Path):
     }
     env["DRIFTLOC_PIN_WORKERS"] = "true"  # (not the default on SQLite)
     with running_service(env, workers=2, cwd=tmp_path) as svc:
-        children = [
-            int(p) for p in Path(f"/proc/{svc.pid}/task/{svc.pid}/children").read_text().split()
-            if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()
-        ]
+        children = svc.worker_pids()
         assert len(children) == 2
         allowed = {_allowed(pid) for pid in children}
     assert len(allowed) == 2, allowed  # one CPU each, not the same
