@@ -22,11 +22,20 @@ simulated 100-step logs (``driftloc.simulate``: the sample model's own chain, st
 Prints one line per database, then as its LAST line one JSON object::
 
     {"sqlite": {"uploads_per_s", "p50_ms", "p99_ms", "errors", "uploads", "clients", "workers",
-                "seconds", "server_cpu_ms_per_upload", "client_cpu_ms_per_upload"
+                "seconds", "server_cpu_ms_per_upload", "client_cpu_ms_per_upload",
+                "connections_per_worker", "localize_per_s", "localize_all_cpus_per_s",
+                "ratio_vs_localize"
                 [, PostgreSQL: "database_cpu_ms_per_upload"]
                 [, soak: "soak_s", "error_rate", "rss_mb_start", "rss_mb_warm", "rss_mb_end",
                    "rss_mb_max", "rss_growth_mb", "rss_slope_mb_per_min", "rss_samples"]},
      "postgresql": {...}}
+
+``connections_per_worker``: the client connections each server worker held, sampled every
+0.5 s during the run (mean, busiest worker first). ``localize_per_s`` and
+``localize_all_cpus_per_s``: localizations per second of the same logs in this process, in one
+thread and in one thread per CPU, measured just before the run: the machine's speed at the time
+(a shared VM's cores change speed with the host's load); ``ratio_vs_localize``: uploads/s over
+the all-CPU figure (an upload also parses, stores and answers, so well below 1).
 
 Latency is measured at the client, from sending the request to reading the whole response.
 Clients and server share the machine; the CPU time the server processes (all workers) and the
@@ -41,10 +50,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import itertools
 import json
 import os
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -56,6 +67,7 @@ from urllib.parse import urlsplit
 import aiohttp
 import numpy as np
 
+from driftloc.hmm import localize
 from service.localserver import LocalService, process_cpu_seconds, running_service, scratch_database
 
 START = datetime(2024, 10, 17, 6, 0, tzinfo=UTC)
@@ -81,6 +93,64 @@ def simulate(model_dir: Path, n: int, seed: int = 0) -> list[dict[str, Any]]:
         .model_dump(mode="json")
         for i in range(n)
     ]
+
+
+def localize_rates(model_dir: Path, docs: list[dict[str, Any]], seconds: float = 1.0) -> tuple[float, float]:
+    """Localizations per second of the logs ``docs`` on the model in ``model_dir`` (prepared
+    as the service prepares it) in one thread of this process, and in as many threads as
+    there are CPUs (the kernels release the GIL): how fast the machine is right now. The
+    cores of a shared VM change speed with what the host runs (here by up to 1.7x, with no
+    steal time reported), so a run's uploads/s is best read against figures taken just before
+    it."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from driftloc.log import CompassLog
+    from driftloc.model import load_model
+    from service.registry import prepare
+
+    loaded = prepare(load_model(model_dir))
+    logs = [CompassLog.model_validate(doc) for doc in docs[:50]]
+
+    def rate(offset: int) -> float:
+        calls, t0 = 0, time.perf_counter()
+        while (elapsed := time.perf_counter() - t0) < seconds:
+            localize(loaded.hmm, logs[(offset + calls) % len(logs)], groups=loaded.model.groups)
+            calls += 1
+        return calls / elapsed
+
+    cpus = len(os.sched_getaffinity(0))
+    with ThreadPoolExecutor(cpus) as pool:
+        return rate(0), sum(pool.map(rate, range(0, 7 * cpus, 7)))
+
+
+class ConnectionSampler:
+    """The client connections each worker of ``service`` holds, sampled every ``every_s``
+    seconds in a background thread while the block runs; :meth:`mean_per_worker` the mean
+    per worker, busiest first (an even split shows the load reached every worker)."""
+
+    def __init__(self, service: LocalService, every_s: float = 0.5) -> None:
+        self.service, self.every_s = service, every_s
+        self.samples: list[list[int]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            with contextlib.suppress(OSError):
+                self.samples.append(sorted(self.service.worker_connections().values(), reverse=True))
+
+    def __enter__(self) -> ConnectionSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def mean_per_worker(self) -> list[float]:
+        if not self.samples:
+            return []
+        return [round(float(x), 1) for x in np.mean(np.asarray(self.samples, dtype=np.float64), axis=0)]
 
 
 def uploads(docs: list[dict[str, Any]], *, cycle: bool = False) -> Iterator[Upload]:
@@ -230,6 +300,7 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
         scratch_database(server_url, Path(tmp)) as url,
     ):
         keys = prepare(url, model_dir)
+        one, every = localize_rates(model_dir, docs)
         env = {
             **os.environ,
             "DRIFTLOC_DATABASE_URL": url,
@@ -242,11 +313,12 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
             # not counted: connection set-up and each worker's first requests
             asyncio.run(load(service.base_url, uploads(docs[: args.clients]), keys, args.clients, 30.0))
             server0, client0, db0 = service.cpu_seconds(), time.process_time(), backend_cpu_seconds(url)
-            if args.soak:
-                result = asyncio.run(soak(service, docs, keys, args))
-            else:
-                timed = uploads(docs[args.clients :])
-                result = asyncio.run(load(service.base_url, timed, keys, args.clients, args.cap))
+            with ConnectionSampler(service) as connections:
+                if args.soak:
+                    result = asyncio.run(soak(service, docs, keys, args))
+                else:
+                    timed = uploads(docs[args.clients :])
+                    result = asyncio.run(load(service.base_url, timed, keys, args.clients, args.cap))
             server_cpu, client_cpu = service.cpu_seconds() - server0, time.process_time() - client0
             db1 = backend_cpu_seconds(url)
     done = max(result["uploads"], 1)
@@ -256,7 +328,11 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
     )
     if db0 is not None and db1 is not None:
         result["database_cpu_ms_per_upload"] = round(1000 * (db1 - db0) / done, 1)
-    result.update(clients=args.clients, workers=args.workers)
+    result.update(
+        clients=args.clients, workers=args.workers, connections_per_worker=connections.mean_per_worker(),
+        localize_per_s=round(one, 1), localize_all_cpus_per_s=round(every, 1),
+        ratio_vs_localize=round(result["uploads_per_s"] / every, 2),
+    )
     return result
 
 
@@ -269,6 +345,11 @@ def describe(kind: str, r: dict[str, Any], args: argparse.Namespace) -> str:
     )
     if "database_cpu_ms_per_upload" in r:
         line += f", database {r['database_cpu_ms_per_upload']} ms"
+    line += (
+        f"; client connections per worker {r['connections_per_worker']}; machine speed before the run: "
+        f"{r['localize_per_s']} localizations/s in one thread, {r['localize_all_cpus_per_s']} on all CPUs "
+        f"(uploads/s {r['ratio_vs_localize']}x that)"
+    )
     if args.soak:
         line += (
             f"; server RSS {r['rss_mb_start']} MB, warm {r['rss_mb_warm']} -> {r['rss_mb_end']} MB (max {r['rss_mb_max']}, "
