@@ -8,6 +8,7 @@ import argparse
 import json
 import logging
 import os
+import shutil
 import sys
 from collections.abc import Sequence
 
@@ -18,6 +19,7 @@ from service.keycommands import add_key_commands, bootstrap_key
 from service.migrate import upgrade
 from service.registry import ModelCache, ModelRegistry
 from service.settings import Settings, get_settings
+from service.slots import slot_directory
 
 log = logging.getLogger("service.cli")
 
@@ -56,11 +58,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         migrate(settings, sample=True)
     workers = args.workers or settings.workers
     os.environ["DRIFTLOC_WORKERS"] = str(workers)  # the worker processes share the CPUs by it
-    uvicorn.run(
-        "service.app:create_worker_app", factory=True, host=args.host, port=args.port,
-        workers=workers, access_log=not args.no_access_log,
-        log_level=args.log_level,
-    )
+    try:
+        uvicorn.run(
+            "service.app:create_worker_app", factory=True, host=args.host, port=args.port,
+            workers=workers, access_log=not args.no_access_log,
+            log_level=args.log_level,
+        )
+    finally:  # the workers' slot locks and load board (service.slots), of no use once they stopped
+        shutil.rmtree(slot_directory(str(os.getpid())), ignore_errors=True)
     return 0
 
 

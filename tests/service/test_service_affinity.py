@@ -76,4 +76,7 @@ def test_two_served_workers_run_on_different_cpus(tmp_path: Path):
         children = svc.worker_pids()
         assert len(children) == 2
         allowed = {_allowed(pid) for pid in children}
+        slot_dir = slots.slot_directory(str(svc.pid))
+        assert {p.name for p in slot_dir.iterdir()} == {"worker-0.lock", "worker-1.lock", "load"}
     assert len(allowed) == 2, allowed  # one CPU each, not the same
+    assert not slot_dir.exists()  # removed when the server stopped
