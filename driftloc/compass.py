@@ -31,6 +31,9 @@ IDLE = 8
 SYMBOL_INDEX: dict[str, int] = {s: i for i, s in enumerate(SYMBOLS)}
 #: case-insensitive lookup used by the parser (ASCII letters only)
 _LOOKUP: dict[str, int] = {s.upper(): i for i, s in enumerate(SYMBOLS)}
+#: the spellings that need no normalising (canonical and upper case): what nearly every log
+#: holds, looked up in one pass before the reading-by-reading parse
+_VERBATIM: dict[str, int] = {**SYMBOL_INDEX, **_LOOKUP}
 #: the blanks that may surround and separate readings: ASCII whitespace only, the same set as
 #: the ``[\t\n\v\f\r ]`` of the log's JSON schema (``str.split()`` would also split on
 #: Unicode spaces, which a schema pattern's ``\s`` does not agree on across regex dialects)
@@ -123,6 +126,12 @@ def parse_compass(readings: str | Iterable[str]) -> NDArray[np.int8]:
     An empty sequence parses to an empty array (callers decide whether that is allowed).
     """
     items = split_readings(readings) if isinstance(readings, str) else list(readings)
+    try:
+        codes = list(map(_VERBATIM.get, items))
+    except TypeError:  # an unhashable reading: the loop below names it
+        codes = [None]
+    if None not in codes:
+        return np.array(codes, dtype=np.int8)
     out = np.empty(len(items), dtype=np.int8)
     for i, sym in enumerate(items):
         key = _key(sym)

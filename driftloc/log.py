@@ -205,7 +205,7 @@ class CompassLog(BaseModel):
     def observations(self) -> NDArray[np.int8]:
         """``(T,)`` int8 symbol indices 0..8 of the readings (8 = idle)."""
         try:  # stored in canonical spelling once validated
-            return np.fromiter((SYMBOL_INDEX[s] for s in self.compass), dtype=np.int8, count=len(self.compass))
+            return np.array(list(map(SYMBOL_INDEX.__getitem__, self.compass)), dtype=np.int8)
         except KeyError:  # built without validation (model_construct)
             return parse_compass(self.compass)
 

@@ -499,8 +499,15 @@ def process_log(
         raise
 
 
+#: per thread: the numba thread count it was last set to (setting it costs more than the check)
+_numba_threads = threading.local()
+
+
 def _localize(loaded: LoadedModel, compass_log: CompassLog, options: IngestOptions) -> Track:
-    numba.set_num_threads(min(options.numba_threads, numba.config.NUMBA_NUM_THREADS))  # for this thread
+    threads = min(options.numba_threads, numba.config.NUMBA_NUM_THREADS)
+    if getattr(_numba_threads, "n", None) != threads:
+        numba.set_num_threads(threads)  # for this thread
+        _numba_threads.n = threads
     slots = options.localize_slots if options.localize_slots is not None else contextlib.nullcontext()
     try:
         with slots:
