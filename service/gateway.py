@@ -4,7 +4,9 @@
   the track summary (``LogOut`` JSON, as ``POST /drifters/{id}/logs`` answers 201) or with problem
   details as an error reply (``application/problem+json``, the same document HTTP sends);
 * a subscriber on the same key: a ``put`` is a fire-and-forget upload;
-* each new track summary is published on ``driftloc/tracks/{drifter_id}``;
+* each new track summary is published on ``driftloc/tracks/{drifter_id}``, whichever way its
+  log came (HTTP, zenoh, reprocessing): the gateway tails the database's outbox
+  (:mod:`service.outbox`) every ``gateway_publish_interval_s``;
 * a liveliness token ``driftloc/gateways/{gateway_id}`` says the gateway is up.
 
 Zenoh calls the callbacks on its own threads: they only hand the work to a thread pool (bounded:
@@ -34,6 +36,7 @@ from starlette.exceptions import HTTPException
 from service.deps import Services
 from service.errors import InvalidInput, InvalidRequest, ServiceError, problem_for
 from service.ingest import IngestResult
+from service.outbox import BATCH, Published, publish_pending
 from service.schemas import LogOut
 from service.settings import Settings
 from service.zenoh_common import (
@@ -126,6 +129,9 @@ class Gateway:
         self._slots = threading.BoundedSemaphore(max_pending or settings.gateway_max_pending)
         self._pool: ThreadPoolExecutor | None = None
         self._declared: list[Any] = []  # keep every entity referenced for the session's life
+        self._publish_every_s = settings.gateway_publish_interval_s
+        self._stop = threading.Event()
+        self._publisher: threading.Thread | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -136,6 +142,10 @@ class Gateway:
             self.session.declare_subscriber(LOGS_KEY, self._on_put),
             self.session.liveliness().declare_token(gateway_key(self.gateway_id)),
         ]
+        if self._publish_every_s > 0:
+            self._stop.clear()
+            self._publisher = threading.Thread(target=self._publish_loop, name="gateway-outbox", daemon=True)
+            self._publisher.start()
         log.info("gateway %s serving %s", self.gateway_id, LOGS_KEY)
         return self
 
@@ -150,7 +160,11 @@ class Gateway:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
-            log.info("gateway %s stopped", self.gateway_id)
+        if self._publisher is not None:  # after the pool: what it stored goes out first
+            self._stop.set()
+            self._publisher.join()
+            self._publisher = None
+        log.info("gateway %s stopped", self.gateway_id)
 
     def __enter__(self) -> Gateway:
         return self.start()
@@ -205,8 +219,6 @@ class Gateway:
                 encoding=JSON,
                 attachment=json.dumps({"replayed": result.replayed}),
             )
-            if not result.replayed:
-                self.publish(result.log)
         except Exception:  # replying failed (session closing): nothing more can be done
             log.exception("could not answer a query")
         finally:
@@ -214,14 +226,11 @@ class Gateway:
 
     def _take_put(self, key: str, payload: bytes, attachment: bytes) -> None:
         try:
-            result = self.handle(key, payload, attachment)
+            self.handle(key, payload, attachment)
         except ServiceError as exc:
             log.info("put on %s refused: %s", key, exc.detail)
         except Exception:
             log.exception("put on %s failed", key)
-        else:
-            if not result.replayed:
-                self.publish(result.log)
 
     def _reply_problem(self, query: zenoh.Query, exc: BaseException) -> None:
         key = str(query.key_expr)
@@ -248,10 +257,34 @@ class Gateway:
         return self.services.upload(drifter_id, raw, api_key=api_key)
 
     def publish(self, out: LogOut) -> None:
+        """Put one track summary on ``driftloc/tracks/{drifter_id}`` (raises if zenoh cannot)."""
+        self.session.put(track_key(out.drifter_id), out.model_dump_json(), encoding=JSON)
+
+    def publish_pending(self) -> Published:
+        """One pass over the outbox: publish what became done since the last pass."""
+        settings = self.services.settings
+        with self.services.sessions() as session:
+            return publish_pending(session, self.publish, max_age_s=settings.gateway_publish_max_age_s)
+
+    def _publish_loop(self) -> None:
+        """Publish the outbox every interval until :meth:`close` (at once again after a full
+        batch; after an error, at the next interval), and once more on the way out."""
+        wait = 0.0
+        while not self._stop.wait(wait):
+            wait = self._publish_every_s
+            try:
+                done = self.publish_pending()
+            except Exception:  # the database or zenoh went away: retried at the next interval
+                log.warning("could not publish new tracks", exc_info=True)
+                continue
+            if done.skipped:
+                log.info("marked %d track(s) older than the publishing window as published", done.skipped)
+            if done.taken >= BATCH:  # more may be waiting
+                wait = 0.0
         try:
-            self.session.put(track_key(out.drifter_id), out.model_dump_json(), encoding=JSON)
+            self.publish_pending()
         except Exception:
-            log.exception("could not publish the track of %s/%s", out.drifter_id, out.log_id)
+            log.warning("could not publish the last new tracks", exc_info=True)
 
 
 def run_gateway(

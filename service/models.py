@@ -21,6 +21,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
@@ -110,6 +111,10 @@ class ModelRecord(Base):
     summary: Mapped[dict[str, Any]] = mapped_column(JSONType)
 
 
+#: a done log whose track summary the gateway has not published yet (``logs`` columns)
+UNPUBLISHED = text("status = 'done' AND published_at IS NULL")
+
+
 class Log(Base):
     """A compass log as received (verbatim), its processing status and result."""
 
@@ -119,6 +124,8 @@ class Log(Base):
         CheckConstraint(_in("status", LogStatus), name="status"),
         Index(None, "drifter_id", "start_time"),
         Index(None, "status"),
+        # the outbox of the zenoh gateway (service.outbox): done logs whose summary is not out yet
+        Index("ix_logs_unpublished", "id", postgresql_where=UNPUBLISHED, sqlite_where=UNPUBLISHED),
     )
 
     id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
@@ -140,6 +147,8 @@ class Log(Base):
     model_id: Mapped[str | None] = mapped_column(ForeignKey("models.id", ondelete="SET NULL"))
     problem: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
     log_probability: Mapped[float | None] = mapped_column(Float)
+    #: when the gateway published the track summary on zenoh (``None``: not yet, or not done)
+    published_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
 
 
 class TrackRecord(Base):

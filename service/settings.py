@@ -119,6 +119,14 @@ class Settings(BaseSettings):
     gateway_max_pending: int = Field(
         64, ge=1, description="zenoh uploads queued or running at once; more are answered 503"
     )
+    gateway_publish_interval_s: float = Field(
+        0.5, ge=0, description="how often the gateway looks for new tracks to publish on "
+        "`driftloc/tracks/{id}`, however they were uploaded (0: it publishes none)"
+    )
+    gateway_publish_max_age_s: float = Field(
+        3600.0, gt=0, description="tracks processed longer ago than this are marked published without "
+        "being sent (a gateway that was down for long does not flood subscribers with old tracks)"
+    )
 
     # -- jobs and rebuilds (service/jobs.py, worker.py, rebuild.py, watch.py) -----------------
     forecast_dir: Path = Field(

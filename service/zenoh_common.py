@@ -5,7 +5,8 @@ Keys:
 * ``driftloc/drifters/{drifter_id}/logs`` — a drifter's log uploads: a ``get`` with the log as
   payload is answered like ``POST /drifters/{id}/logs`` (the track summary, or problem details as
   an error reply); a ``put`` is the same upload without an answer.
-* ``driftloc/tracks/{drifter_id}`` — the gateway publishes each new track summary here.
+* ``driftloc/tracks/{drifter_id}`` — the gateway publishes each new track summary here, whichever
+  way its log came (HTTP, zenoh, reprocessing).
 * ``driftloc/gateways/{gateway_id}`` — each running gateway's liveliness token.
 
 This module needs nothing of the service but zenoh, so a drifter's computer can run the client.

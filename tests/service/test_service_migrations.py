@@ -111,3 +111,38 @@ def test_0004_packs_existing_track_points_and_unpacks_them_on_downgrade(new_data
             assert "tracks" not in inspect(engine).get_table_names()
         finally:
             engine.dispose()
+
+
+def test_0005_counts_logs_done_before_it_as_published(new_database):
+    """The outbox starts empty on an existing database: the gateway does not send the history
+    again; a log that becomes done afterwards is in it."""
+    from datetime import UTC, datetime
+
+    import sqlalchemy as sa
+
+    from service.models import UNPUBLISHED
+
+    now = datetime(2024, 10, 17, 6, 0, tzinfo=UTC)
+    meta = sa.MetaData()
+    with new_database() as url:
+        engine = make_engine(url, pool_size=1)
+        try:
+            upgrade(engine, "0004")
+            meta.reflect(engine)
+            with engine.begin() as conn:
+                conn.execute(sa.insert(meta.tables["drifters"]), [{"id": "d", "created_at": now}])
+                conn.execute(sa.insert(meta.tables["logs"]), [
+                    {"id": pk, "drifter_id": "d", "log_id": f"log-{pk}", "content_sha256": "0" * 64, "raw": "{}",
+                     "received_at": now, "start_time": now, "interval_s": 43200.0, "depth_m": 0.0, "n_steps": 3,
+                     "start_lat": 44.0, "start_lon": -125.0, "status": status,
+                     "processed_at": now if status == "done" else None}
+                    for pk, status in ((1, "done"), (2, "received"), (3, "unmatched"))
+                ])
+            upgrade(engine)
+            pending = sa.text(f"SELECT id FROM logs WHERE {UNPUBLISHED.text} ORDER BY id")
+            with engine.begin() as conn:
+                assert conn.execute(pending).scalars().all() == []
+                conn.execute(sa.text("UPDATE logs SET status = 'done' WHERE id = 2"))
+                assert conn.execute(pending).scalars().all() == [2]
+        finally:
+            engine.dispose()

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 
 from service.cli import main
 from service.gateway import Gateway
@@ -142,6 +142,39 @@ async def test_a_put_is_ingested_and_its_track_published(client, drifter, drifte
         subscriber.undeclare()
     assert summary["log_id"] == log.log_id and summary["status"] == "done"
     assert (await client.get(summary["url"])).json()["status"] == "done"
+
+
+async def test_tracks_of_http_uploads_and_of_reprocessed_logs_are_published_too(
+    app, client, drifter, drifter_id, make_log
+):
+    from service.ingest import reprocess_log
+
+    published: queue.Queue[dict] = queue.Queue()
+    subscriber = drifter.session.declare_subscriber(
+        track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
+    )
+    try:
+        over_http = await client.post(f"/drifters/{drifter_id}/logs", json=make_log(95, steps=8).model_dump(mode="json"))
+        assert over_http.status_code == 201
+        assert published.get(timeout=WAIT_S) == over_http.json()  # published by the gateway's outbox
+        log = make_log(96, steps=8)
+        stored = await client.post(  # no model at that depth: stored unmatched, nothing published
+            f"/drifters/{drifter_id}/logs", json={**log.model_dump(mode="json"), "depth_m": 50.0}
+        )
+        assert stored.status_code == 422
+        services = app.state.services
+        with services.sessions() as session:  # reprocessed once a model covers it (as after a rebuild)
+            row = session.scalars(select(Log).where(Log.drifter_id == drifter_id, Log.log_id == log.log_id)).one()
+            session.execute(
+                update(Log).where(Log.id == row.id).values(depth_m=log.depth_m, raw=log.model_dump_json())
+            )
+            session.commit()
+            session.refresh(row)
+            out = reprocess_log(session, services.registry, row, options=services.ingest_options)
+        assert out is not None and published.get(timeout=WAIT_S) == out.model_dump(mode="json")
+        assert published.empty()
+    finally:
+        subscriber.undeclare()
 
 
 async def test_malformed_payloads_get_error_replies_and_the_gateway_keeps_serving(
