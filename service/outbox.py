@@ -24,7 +24,6 @@ from service.fleet import log_outs
 from service.models import UNPUBLISHED, Log
 from service.schemas import LogOut
 
-
 #: logs taken per pass (one transaction)
 BATCH = 100
 
