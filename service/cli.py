@@ -62,7 +62,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         uvicorn.run(
             "service.app:create_worker_app", factory=True, host=args.host, port=args.port,
             workers=workers, access_log=not args.no_access_log,
-            log_level=args.log_level,
+            log_level=args.log_level, timeout_worker_healthcheck=settings.worker_healthcheck_s,
         )
     finally:  # the workers' slot locks and load board (service.slots), of no use once they stopped
         shutil.rmtree(slot_directory(str(os.getpid())), ignore_errors=True)

@@ -35,6 +35,11 @@ class Settings(BaseSettings):
         "resolve against it, and the sample model is built here",
     )
     workers: int = Field(1, ge=1, description="uvicorn worker processes for `serve`")
+    worker_healthcheck_s: int = Field(
+        60, ge=1, description="seconds a `serve` worker may take to answer uvicorn's health check before "
+        "it is killed and restarted (loading a model and its compiled kernels at start-up holds the "
+        "interpreter for seconds on a busy machine: uvicorn's 5 s restarted such workers in a loop)"
+    )
     localize_threads: int = Field(
         4, ge=1, description="threads per process running ingest (Viterbi + database writes)"
     )

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -75,8 +76,18 @@ def test_two_served_workers_run_on_different_cpus(tmp_path: Path):
     with running_service(env, workers=2, cwd=tmp_path) as svc:
         children = svc.worker_pids()
         assert len(children) == 2
-        allowed = {_allowed(pid) for pid in children}
         slot_dir = slots.slot_directory(str(svc.pid))
-        assert {p.name for p in slot_dir.iterdir()} == {"worker-0.lock", "worker-1.lock", "load"}
+        locks = {"worker-0.lock", "worker-1.lock"}
+        deadline = time.monotonic() + 60  # ready means one worker answers: the other may be starting
+        everything = _allowed(svc.pid)  # what an unpinned worker may use
+
+        def settled() -> bool:
+            held = locks <= {p.name for p in slot_dir.iterdir()}
+            return held and everything not in {_allowed(pid) for pid in children}
+
+        while not settled() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        allowed = {_allowed(pid) for pid in children}
+        assert {p.name for p in slot_dir.iterdir()} == locks | {"load"}
     assert len(allowed) == 2, allowed  # one CPU each, not the same
     assert not slot_dir.exists()  # removed when the server stopped

@@ -112,3 +112,29 @@ def test_settings_read_a_dotenv_file(monkeypatch, tmp_path):
     (tmp_path / ".env").write_text("DRIFTLOC_WORKERS=3\n")
     monkeypatch.chdir(tmp_path)
     assert Settings().workers == 3
+
+
+def test_serve_gives_workers_the_configured_health_check_time_and_removes_their_slots(tmp_path, monkeypatch):
+    import uvicorn
+
+    from service.settings import get_settings
+    from service.slots import slot_directory
+
+    seen: dict = {}
+
+    def fake_run(app, **kwargs):  # the supervisor's workers would claim slots here
+        seen.update(kwargs, app=app)
+        slot_directory(str(os.getpid())).mkdir(parents=True)
+
+    monkeypatch.setattr(uvicorn, "run", fake_run)
+    monkeypatch.setenv("DRIFTLOC_DATABASE_URL", "postgresql+psycopg://nobody@127.0.0.1:1/none")  # not migrated
+    monkeypatch.setenv("DRIFTLOC_WORKER_HEALTHCHECK_S", "42")
+    monkeypatch.setenv("DRIFTLOC_WORKERS", "1")  # serve sets it for its workers: restored after the test
+    get_settings.cache_clear()
+    try:
+        assert main(["serve", "--workers", "2", "--port", "1"]) == 0
+    finally:
+        get_settings.cache_clear()
+    assert seen["app"] == "service.app:create_worker_app" and seen["workers"] == 2
+    assert seen["timeout_worker_healthcheck"] == 42
+    assert not slot_directory(str(os.getpid())).exists()
