@@ -79,6 +79,7 @@ def test_a_writer_in_another_process_waits_too(tmp_path: Path):
     script = (
         "import sys, time; from sqlalchemy import text; from service.db import make_engine\n"
         f"e = make_engine({f'sqlite:///{db}'!r})\n"
+        "print('ready', flush=True)\n"
         "t0 = time.monotonic()\n"
         "with e.begin() as c: c.execute(text('INSERT INTO t VALUES (9)'))\n"
         "print(time.monotonic() - t0)\n"
@@ -87,7 +88,8 @@ def test_a_writer_in_another_process_waits_too(tmp_path: Path):
         with engine.begin() as conn:
             conn.execute(text("INSERT INTO t VALUES (1)"))
             other = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
-            time.sleep(1.5)  # the other process starts and queues meanwhile
+            assert other.stdout is not None and other.stdout.readline() == "ready\n"  # about to write
+            time.sleep(1.0)  # it queues meanwhile
         out, _ = other.communicate(timeout=30)
         assert other.returncode == 0
         assert float(out) > 0.5  # it waited for this transaction
