@@ -52,6 +52,25 @@ def test_constraint_names_follow_the_naming_convention(database_url):
         engine.dispose()
 
 
+def _at_revision_with_logs(engine, revision: str, now, logs: list[dict]):
+    """Bring ``engine``'s database to ``revision`` and store drifter ``d`` with ``logs`` there
+    (each dict gives ``id`` and ``log_id`` and overrides a stored log's defaults); the reflected
+    tables."""
+    import sqlalchemy as sa
+
+    upgrade(engine, revision)
+    meta = sa.MetaData()
+    meta.reflect(engine)
+    defaults = {
+        "drifter_id": "d", "content_sha256": "0" * 64, "raw": "{}", "received_at": now, "start_time": now,
+        "interval_s": 43200.0, "depth_m": 0.0, "n_steps": 3, "start_lat": 44.0, "start_lon": -125.0, "status": "done",
+    }
+    with engine.begin() as conn:
+        conn.execute(sa.insert(meta.tables["drifters"]), [{"id": "d", "created_at": now}])
+        conn.execute(sa.insert(meta.tables["logs"]), [{**defaults, **log} for log in logs])
+    return meta
+
+
 def test_0004_packs_existing_track_points_and_unpacks_them_on_downgrade(new_database):
     """Points stored one row each before revision 0004 read back through the API's reader after
     it, bit for bit and to the microsecond, and go back to rows when it is undone."""
@@ -71,20 +90,12 @@ def test_0004_packs_existing_track_points_and_unpacks_them_on_downgrade(new_data
          "credible_area_km2": 10.0 * k}
         for pk in (1, 2) for k in range(4)
     ]
-    meta = sa.MetaData()
     with new_database() as url:
         engine = make_engine(url, pool_size=1)
         try:
-            upgrade(engine, "0003")
-            meta.reflect(engine)
+            logs = [{"id": pk, "log_id": f"log-{pk}", "start_time": now + timedelta(hours=pk)} for pk in (1, 2)]
+            meta = _at_revision_with_logs(engine, "0003", now, logs)
             with engine.begin() as conn:
-                conn.execute(sa.insert(meta.tables["drifters"]), [{"id": "d", "created_at": now}])
-                conn.execute(sa.insert(meta.tables["logs"]), [
-                    {"id": pk, "drifter_id": "d", "log_id": f"log-{pk}", "content_sha256": "0" * 64, "raw": "{}",
-                     "received_at": now, "start_time": now + timedelta(hours=pk), "interval_s": 43200.0,
-                     "depth_m": 0.0, "n_steps": 3, "start_lat": 44.0, "start_lon": -125.0, "status": "done"}
-                    for pk in (1, 2)
-                ])
                 conn.execute(sa.insert(meta.tables["track_points"]), points)
             upgrade(engine)
             with make_sessionmaker(engine)() as s:
@@ -123,21 +134,14 @@ def test_0005_counts_logs_done_before_it_as_published(new_database):
     from service.models import UNPUBLISHED
 
     now = datetime(2024, 10, 17, 6, 0, tzinfo=UTC)
-    meta = sa.MetaData()
     with new_database() as url:
         engine = make_engine(url, pool_size=1)
         try:
-            upgrade(engine, "0004")
-            meta.reflect(engine)
-            with engine.begin() as conn:
-                conn.execute(sa.insert(meta.tables["drifters"]), [{"id": "d", "created_at": now}])
-                conn.execute(sa.insert(meta.tables["logs"]), [
-                    {"id": pk, "drifter_id": "d", "log_id": f"log-{pk}", "content_sha256": "0" * 64, "raw": "{}",
-                     "received_at": now, "start_time": now, "interval_s": 43200.0, "depth_m": 0.0, "n_steps": 3,
-                     "start_lat": 44.0, "start_lon": -125.0, "status": status,
-                     "processed_at": now if status == "done" else None}
-                    for pk, status in ((1, "done"), (2, "received"), (3, "unmatched"))
-                ])
+            logs = [
+                {"id": pk, "log_id": f"log-{pk}", "status": status, "processed_at": now if status == "done" else None}
+                for pk, status in ((1, "done"), (2, "received"), (3, "unmatched"))
+            ]
+            _at_revision_with_logs(engine, "0004", now, logs)
             upgrade(engine)
             pending = sa.text(f"SELECT id FROM logs WHERE {UNPUBLISHED.text} ORDER BY id")
             with engine.begin() as conn:
