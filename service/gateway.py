@@ -268,15 +268,18 @@ class Gateway:
 
     def _publish_loop(self) -> None:
         """Publish the outbox every interval until :meth:`close` (at once again after a full
-        batch; after an error, at the next interval), and once more on the way out."""
-        wait = 0.0
+        batch; after errors, at intervals doubling up to 30 s), and once more on the way out."""
+        wait, failures = 0.0, 0
         while not self._stop.wait(wait):
             wait = self._publish_every_s
             try:
                 done = self.publish_pending()
-            except Exception:  # the database or zenoh went away: retried at the next interval
-                log.warning("could not publish new tracks", exc_info=True)
+            except Exception:  # the database or zenoh went away: retried later
+                failures += 1
+                wait = min(self._publish_every_s * 2.0**failures, max(30.0, self._publish_every_s))
+                log.warning("could not publish new tracks (retry in %.1f s)", wait, exc_info=failures == 1)
                 continue
+            failures = 0
             if done.skipped:
                 log.info("marked %d track(s) older than the publishing window as published", done.skipped)
             if done.taken >= BATCH:  # more may be waiting

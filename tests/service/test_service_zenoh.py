@@ -177,6 +177,33 @@ async def test_tracks_of_http_uploads_and_of_reprocessed_logs_are_published_too(
         subscriber.undeclare()
 
 
+async def test_the_gateway_publishes_what_was_stored_while_it_could_not_reach_the_outbox(
+    client, drifter, drifter_id, make_log, monkeypatch
+):
+    import service.gateway as gateway_module
+
+    real, failures = gateway_module.publish_pending, []
+
+    def unreachable_twice(*args, **kwargs):
+        if len(failures) < 2:
+            failures.append(1)
+            raise ConnectionError("the database went away")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(gateway_module, "publish_pending", unreachable_twice)
+    published: queue.Queue[dict] = queue.Queue()
+    subscriber = drifter.session.declare_subscriber(
+        track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
+    )
+    try:
+        r = await client.post(f"/drifters/{drifter_id}/logs", json=make_log(97, steps=5).model_dump(mode="json"))
+        assert r.status_code == 201
+        assert published.get(timeout=WAIT_S) == r.json()  # after two failed passes and their back-off
+        assert len(failures) == 2
+    finally:
+        subscriber.undeclare()
+
+
 async def test_malformed_payloads_get_error_replies_and_the_gateway_keeps_serving(
     app, client, drifter, drifter_id, make_log, key
 ):
