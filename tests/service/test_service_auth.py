@@ -245,7 +245,7 @@ def test_keys_are_stored_hashed(app):
         new = create_key(s, "admin", name="hash check")
         row = s.scalars(select(ApiKey).where(ApiKey.id == new.record.id)).one()
         stored = json.dumps({c.name: str(getattr(row, c.name)) for c in ApiKey.__table__.columns})
-    secret = new.key.rsplit("_", 1)[1]
+    secret = new.key.split("_", 2)[2]  # dlk_<id>_<secret>: the secret itself may hold "_"
     assert secret not in stored and new.key not in stored
     assert row.key_sha256 == digest(new.key) and new.key.startswith(f"dlk_{row.id}_")
 
