@@ -11,6 +11,7 @@ import threading
 import uuid
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,19 @@ def _stored(app, drifter_id: str) -> int:
         return s.scalar(select(func.count()).select_from(Log).where(Log.drifter_id == drifter_id))
 
 
+@contextmanager
+def _published_tracks(client: DrifterClient, drifter_id: str) -> Iterator[queue.Queue[dict]]:
+    """The track summaries published for ``drifter_id`` while the block runs, as they arrive."""
+    published: queue.Queue[dict] = queue.Queue()
+    subscriber = client.session.declare_subscriber(
+        track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
+    )
+    try:
+        yield published
+    finally:
+        subscriber.undeclare()
+
+
 def _without(doc: dict, *keys: str) -> dict:
     return {k: v for k, v in doc.items() if k not in keys}
 
@@ -80,17 +94,11 @@ async def test_log_over_zenoh_is_answered_like_http_and_its_track_read_over_http
     app, client, drifter, drifter_id, make_log, key
 ):
     log = make_log(90, steps=20)
-    published: queue.Queue[dict] = queue.Queue()
-    subscriber = drifter.session.declare_subscriber(
-        track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
-    )
-    try:
+    with _published_tracks(drifter, drifter_id) as published:
         result = drifter.send(drifter_id, log.model_dump_json().encode(), api_key=key, timeout_s=WAIT_S)
         summary = result.summary
         assert not result.replayed and summary["status"] == "done" and summary["n_steps"] == 20
         assert published.get(timeout=WAIT_S) == summary  # the new track summary, published
-    finally:
-        subscriber.undeclare()
 
     stored = (await client.get(summary["url"])).json()
     assert _without(stored, "raw") == summary
@@ -131,15 +139,9 @@ async def test_concurrent_duplicate_zenoh_uploads_get_one_stored_result(app, dri
 
 async def test_a_put_is_ingested_and_its_track_published(client, drifter, drifter_id, make_log, key):
     log = make_log(93, steps=8)
-    published: queue.Queue[dict] = queue.Queue()
-    subscriber = drifter.session.declare_subscriber(
-        track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
-    )
-    try:
+    with _published_tracks(drifter, drifter_id) as published:
         drifter.put(drifter_id, log.model_dump_json().encode(), api_key=key, wait_s=WAIT_S)
         summary = published.get(timeout=WAIT_S)
-    finally:
-        subscriber.undeclare()
     assert summary["log_id"] == log.log_id and summary["status"] == "done"
     assert (await client.get(summary["url"])).json()["status"] == "done"
 
@@ -149,11 +151,7 @@ async def test_tracks_of_http_uploads_and_of_reprocessed_logs_are_published_too(
 ):
     from service.ingest import reprocess_log
 
-    published: queue.Queue[dict] = queue.Queue()
-    subscriber = drifter.session.declare_subscriber(
-        track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
-    )
-    try:
+    with _published_tracks(drifter, drifter_id) as published:
         over_http = await client.post(f"/drifters/{drifter_id}/logs", json=make_log(95, steps=8).model_dump(mode="json"))
         assert over_http.status_code == 201
         assert published.get(timeout=WAIT_S) == over_http.json()  # published by the gateway's outbox
@@ -173,8 +171,6 @@ async def test_tracks_of_http_uploads_and_of_reprocessed_logs_are_published_too(
             out = reprocess_log(session, services.registry, row, options=services.ingest_options)
         assert out is not None and published.get(timeout=WAIT_S) == out.model_dump(mode="json")
         assert published.empty()
-    finally:
-        subscriber.undeclare()
 
 
 async def test_the_gateway_publishes_what_was_stored_while_it_could_not_reach_the_outbox(
@@ -191,17 +187,11 @@ async def test_the_gateway_publishes_what_was_stored_while_it_could_not_reach_th
         return real(*args, **kwargs)
 
     monkeypatch.setattr(gateway_module, "publish_pending", unreachable_twice)
-    published: queue.Queue[dict] = queue.Queue()
-    subscriber = drifter.session.declare_subscriber(
-        track_key(drifter_id), lambda s: published.put(json.loads(s.payload.to_bytes()))
-    )
-    try:
+    with _published_tracks(drifter, drifter_id) as published:
         r = await client.post(f"/drifters/{drifter_id}/logs", json=make_log(97, steps=5).model_dump(mode="json"))
         assert r.status_code == 201
         assert published.get(timeout=WAIT_S) == r.json()  # after two failed passes and their back-off
         assert len(failures) == 2
-    finally:
-        subscriber.undeclare()
 
 
 async def test_malformed_payloads_get_error_replies_and_the_gateway_keeps_serving(
