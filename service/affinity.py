@@ -5,8 +5,8 @@ Why: a localization walks a few MB of per-model arrays and per-thread buffers (o
 about 4 MB: the size of a core's L2 cache). Left to the scheduler, a worker's threads move
 between cores and two workers' working sets evict each other; pinned, each worker keeps its
 own core's cache warm. Measured on 2 cores with 2 workers (``bench/service_load.py``,
-PostgreSQL, pinned and unpinned runs taking turns): 175 / 123 / 207 against 106 / 96 / 121
-uploads/s, server CPU per upload 7.5-9.1 against 9.2-11.5 ms.
+PostgreSQL, pinned and unpinned runs taking turns, keep-alive clients spread evenly by
+:mod:`service.balance`): 205 / 174 / 175 against 182 / 151 / 145 uploads/s.
 
 Each worker's share follows its slot (:mod:`service.slots`), so a worker that uvicorn restarts
 after a crash gets the CPUs its predecessor had.

@@ -179,9 +179,10 @@ class Settings(BaseSettings):
 
     @property
     def should_pin_workers(self) -> bool:
-        """:attr:`pin_workers`; by default not on SQLite: a worker waiting for the other's write
-        lock sleeps in SQLite's busy handler, and pinned, its core then idles (60-s soaks on 2
-        cores: 45 % idle and 127 uploads/s pinned, 7 % and 169/s unpinned)."""
+        """:attr:`pin_workers`; by default not on SQLite, where the workers take turns at one
+        write lock and pinning gained nothing (2 cores, runs taking turns: 193 / 182 / 166
+        uploads/s pinned, 177 / 179 / 191 unpinned; before the writer queue of
+        :mod:`service.db`, a pinned worker's core idled while it waited)."""
         if self.pin_workers is not None:
             return self.pin_workers
         return not self.is_sqlite and 1 < self.workers <= len(os.sched_getaffinity(0))
