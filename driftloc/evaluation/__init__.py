@@ -18,8 +18,10 @@ package) per concept:
 ``report/``                ``summary.md``, the figures, the report directory
 ``page/``                  ``docs/evaluation.md``: its tables and figures from two reports and the
                            calibration grids (``python -m driftloc.evaluation.page``)
-``calibrate``              grid search over the HMM's ``r`` and ``q`` on held-out drifters
+``calibrate``              grid search over the HMM's ``r`` and ``q`` on held-out drifters (the fit
+                           to real logs is :mod:`driftloc.calibration`)
 ``cli``                    ``driftloc evaluate``
+``calibrate_cli``          ``driftloc calibrate`` (the fit is :func:`driftloc.calibration.calibrate_model`)
 =========================  ==========================================================================
 
 New truth settings and methods plug in through ``run_evaluation(..., plugins=[...])``.

@@ -1,7 +1,7 @@
 """Learning from the fleet: the ``calibrate`` job (issue 15).
 
 A calibration takes the logs the service has stored and localized with one model whose upload
-carried a surfacing fix (``end``), and runs :func:`driftloc.evaluation.calibrate_cli.calibrate_model`
+carried a surfacing fix (``end``), and runs :func:`driftloc.calibration.calibrate_model`
 on them, the function behind ``driftloc calibrate`` (maximum likelihood of ``r`` and the compass
 accuracy ``q`` over a grid, the chain rebuilt per ``r`` from the model's ROMS source: the files
 it names in the forecast directory, checked by their sha256, or the files the job was given; a
@@ -17,7 +17,7 @@ seeded share of the logs held back to measure the gain). In the worker process i
    fix of the track localized without it, before and after.
 
 Which stored logs it takes: status ``done`` with that model, an end fix, and what
-:func:`~driftloc.evaluation.calibrate.calibrate_logs` reads: sector readings (``compass``) at the
+:func:`~driftloc.calibration.calibrate_logs` reads: sector readings (``compass``) at the
 model's step, referenced to true north. Heading logs and magnetic or multi-step sector logs are
 skipped and counted by reason (the likelihood of ``calibrate_logs`` is the sector emission's).
 """
@@ -34,6 +34,7 @@ from pydantic import BaseModel, Field, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from driftloc.calibration import calibrate_model, unusable
 from driftloc.log import CompassLog
 from driftloc.model import ModelMeta, load_model, save_model, sha256_file
 from service.jobs.queue import enqueue
@@ -99,9 +100,7 @@ def queue(
 
 def stored_logs(session: Session, model_id: str, dt: float) -> tuple[list[CompassLog], dict[str, int]]:
     """The logs localized with ``model_id`` (stored ``done``) that can calibrate it, oldest
-    first, and how many were skipped for each reason (:func:`driftloc.evaluation.calibrate.unusable`)."""
-    from driftloc.evaluation.calibrate import unusable  # the evaluation package: not at the API's start-up
-
+    first, and how many were skipped for each reason (:func:`driftloc.calibration.unusable`)."""
     rows = session.scalars(
         select(Log.raw).where(Log.model_id == model_id, Log.status == LogStatus.done).order_by(Log.id)
     ).all()
@@ -189,8 +188,6 @@ class CalibrateJob:
         self.services = services
 
     def __call__(self, ctx: JobContext) -> dict[str, Any]:
-        from driftloc.evaluation.calibrate_cli import calibrate_model
-
         payload = CalibratePayload.model_validate(ctx.payload)
         services = self.services
         with services.sessions() as session:

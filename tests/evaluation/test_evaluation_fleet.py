@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
+from driftloc.calibration import calibrate_logs, log_likelihood, split_logs
 from driftloc.cellmap import build_chain
 from driftloc.cli import build_parser, main
 from driftloc.compass import move_direction
-from driftloc.evaluation.calibrate import calibrate_logs, log_likelihood, split_logs
 from driftloc.fields import two_sinks
 from driftloc.hmm import Emission
 from driftloc.model import load_model, make_model, save_model

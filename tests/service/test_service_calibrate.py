@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
-from driftloc.evaluation.calibrate_cli import calibrate_model
+from driftloc.calibration import calibrate_model
 from driftloc.hmm import Emission
 from driftloc.log import CompassLog
 from driftloc.model import load_model

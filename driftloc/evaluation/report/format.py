@@ -1,4 +1,4 @@
-"""Number and table formatting shared by the report, the docs page and the calibration grid."""
+"""Number and table formatting shared by the report, the docs page and the calibration grids."""
 
 from __future__ import annotations
 
@@ -40,3 +40,22 @@ def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 def slug(s: str) -> str:
     """``s`` with every character that is not a letter or digit replaced by ``_`` (file names)."""
     return "".join(ch if ch.isalnum() else "_" for ch in s)
+
+
+def grid_table(
+    values: NDArray[np.float64],
+    r_values: Sequence[float],
+    q_values: Sequence[float],
+    best: tuple[float, float],
+    corner: str = "",
+) -> str:
+    """A calibration grid ``(len(r_values), len(q_values))`` as a markdown table: rows ``r``,
+    columns ``q``, the ``best`` ``(r, q)`` in bold, ``corner`` in the top-left cell."""
+    rows = []
+    for i, r in enumerate(r_values):
+        cells = []
+        for j, q in enumerate(q_values):
+            v = fmt(float(values[i, j]))
+            cells.append(f"**{v}**" if (r, q) == best else v)
+        rows.append([f"r = {r:g}", *cells])
+    return table([corner, *[f"q = {q:g}" for q in q_values]], rows)
