@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from driftloc import fields
@@ -140,6 +140,10 @@ def test_a_leaking_class_is_transient_and_its_cells_leave():
 
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(1, 12), density=st.floats(0.1, 0.6))
+# transient cells that cannot leave, whose dense exit probability is rounding noise (~1e-17, not 0):
+# the exit time is undefined there, not the noise ratio m / a (3.0 for cell 7 of the first)
+@example(seed=202, n=11, density=0.2)
+@example(seed=163, n=9, density=0.1)
 def test_leaving_matches_dense_linear_algebra(seed, n, density):
     rng = np.random.default_rng(seed)
     P = random_chain(seed, n, density).toarray()
@@ -163,8 +167,9 @@ def test_leaving_matches_dense_linear_algebra(seed, n, density):
         a[t] = np.linalg.solve(M, e[t])
         m = np.linalg.solve(M, a[t])
         np.testing.assert_allclose(g.exit_probability, a, atol=1e-9)
+        # defined where the cell can leave (reachability, exact), not where the solve's a > 0
         with np.errstate(invalid="ignore", divide="ignore"):
-            expect = np.where(a[t] > 0, m / a[t], np.nan)
+            expect = np.where(leaves[t], m / a[t], np.nan)
         np.testing.assert_allclose(g.exit_time[t], expect, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(np.asarray(g.absorption.sum(axis=1)).ravel() + g.exit_probability, 1.0, atol=1e-9)
 
