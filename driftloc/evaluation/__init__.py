@@ -15,9 +15,9 @@ package) per concept:
 ``runner``                 the plan of drifters, their seeds, :func:`run_evaluation`
 ``results``                :class:`RunRecord` rows and the :class:`EvaluationReport`
 ``stats``                  paired comparisons, bootstrap intervals
-``report/``                ``summary.md``, the figures, the report directory
-``page/``                  ``docs/evaluation.md``: its tables and figures from two reports and the
-                           calibration grids (``python -m driftloc.evaluation.page``)
+``report/``                the tables and figures: ``summary.md`` and the report directory, and the
+                           tables of ``docs/evaluation.md`` (``report.page``; the page is filled by
+                           ``python docs/evaluation_page.py``)
 ``calibrate``              grid search over the HMM's ``r`` and ``q`` on held-out drifters (the fit
                            to real logs is :mod:`driftloc.calibration`)
 ``cli``                    ``driftloc evaluate``

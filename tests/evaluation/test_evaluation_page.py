@@ -1,7 +1,11 @@
-"""docs/evaluation.md: every table is generated, from the reports the page command runs."""
+"""docs/evaluation.md: every table is generated, from the reports the page command
+(``python docs/evaluation_page.py``) runs."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -9,13 +13,29 @@ import pytest
 
 from driftloc.cellmap import build_chain
 from driftloc.evaluation import EvaluationConfig, run_evaluation
-from driftloc.evaluation.page.build import PAGE_TRUTHS, copy_figures, render
-from driftloc.evaluation.page.tables import TABLES, PageInputs, boundary, headline, same_drifters, versus
-from driftloc.evaluation.page.template import block_names, figures, fill, tables_outside_blocks
+from driftloc.evaluation.report.page import TABLES, PageInputs, boundary, headline, same_drifters, versus
 from driftloc.fields import two_sinks
 from driftloc.model import make_model
 
-PAGE = Path(__file__).resolve().parents[2] / "docs" / "evaluation.md"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+PAGE = DOCS / "evaluation.md"
+
+
+def _generator():
+    """``docs/evaluation_page.py``, the page's generator (a script, not a module of the package)."""
+    name = "evaluation_page"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, DOCS / "evaluation_page.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module  # its dataclasses look their module up
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+gen = _generator()
+PAGE_TRUTHS, copy_figures, render = gen.PAGE_TRUTHS, gen.copy_figures, gen.render
+block_names, figures, fill, tables_outside_blocks = gen.block_names, gen.figures, gen.fill, gen.tables_outside_blocks
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +59,7 @@ def series_reports():
     """The series part of the page on a tiny series: a uniform current east for a day, then
     west (hourly records, 3 days), its three models (time-varying, frozen first record, 25 h
     mean of the first day) as the page makes them."""
-    from driftloc.evaluation.page.series import LATER_MODELS, SERIES_MODELS
+    from driftloc.evaluation.report.series import LATER_MODELS, SERIES_MODELS
     from driftloc.fields import regular_layer
     from driftloc.roms.timemean import time_mean
 
@@ -132,7 +152,7 @@ def test_the_models_are_compared_on_the_same_drifters_only(reports):
 
 
 def test_the_series_tables_show_each_model_and_its_targets(series_reports):
-    from driftloc.evaluation.page.series import forecast_time, later_day, later_day_end
+    from driftloc.evaluation.report.series import forecast_time, later_day, later_day_end
     from driftloc.evaluation.targets import final_target
 
     rows = _rows(forecast_time(series_reports))
@@ -159,3 +179,41 @@ def test_the_boundary_split_counts_every_drifter(reports):
         recs = rep.select(setting=s, experiment="length", method="hmm")
         wall = sum(bool(rep.grid.boundary[r.end_cell]) for r in recs)
         assert (int(rows[f"`{s}`"][0]), int(rows[f"`{s}`"][2])) == (len(recs) - wall, wall)
+
+
+@pytest.mark.slow
+def test_the_generator_fills_the_page_from_a_tiny_run(tmp_path):
+    """``regenerate`` end to end on the sample at a tiny size: both models, both evaluations and
+    calibration grids, the tidal series; every block filled, the prose kept, the figures copied."""
+    quick = gen.QUICK
+    tiny = replace(
+        quick,
+        config=replace(
+            quick.config,
+            runs=2,
+            steps=(3, 4),
+            region_runs=1,
+            region_steps=3,
+            start_runs=2,
+            start_steps=3,
+            particles=20,
+            smoother_particles=10,
+            max_regions=2,
+        ),
+        calibration={"r_values": (0.8,), "q_values": (0.8,), "runs": 1, "steps": (3,), "truth": ("heading",)},
+        series=replace(quick.series, runs=2, steps=(1, 2), particles=20, smoother_particles=10),
+    )
+    out = tmp_path / "docs" / "evaluation.md"
+    out.parent.mkdir()
+    written = gen.regenerate(PAGE, out, tmp_path / "work", tiny, progress=False, say=lambda m: None)
+    text = out.read_text()
+    assert written["page"] == out and block_names(text) == block_names(PAGE.read_text())
+    assert tables_outside_blocks(text) == []
+    assert "| r = 0.8 | **" in text  # the 1 x 1 calibration grids, best in bold
+    assert sorted(p.name for k, p in written.items() if k != "page") == sorted(
+        f"{name}.png" for name, _, _ in figures(PAGE.read_text())
+    )
+    with pytest.raises(ValueError, match="unknown table block"):
+        bad = tmp_path / "bad.md"
+        bad.write_text("<!-- table: nonsense -->\n| x |\n<!-- /table -->\n")
+        gen.regenerate(bad, tmp_path / "bad-out.md", tmp_path / "work", tiny, progress=False)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from driftloc.evaluation.report.cells import final_summed, paired_median
 from driftloc.evaluation.report.format import fmt, pct, slug, stats_row, table
 from driftloc.evaluation.report.selection import (
     START_VARIANTS,
@@ -12,7 +13,7 @@ from driftloc.evaluation.report.selection import (
     present,
 )
 from driftloc.evaluation.results import EvaluationReport
-from driftloc.evaluation.stats import bootstrap_interval, median
+from driftloc.evaluation.stats import median
 
 _DISTRIBUTION = ["n", "mean", "p10", "p25", "median", "p75", "p90"]
 
@@ -122,8 +123,7 @@ def _headline(rep: EvaluationReport) -> list[str]:
         cells = []
         for c in lengths:
             d = rep.errors(s, "length", c, "hmm", "final_km") - rep.errors(s, "length", c, "dead_reckoning", "final_km")
-            lo, hi = bootstrap_interval(d)
-            cells.append(f"{fmt(median(d))} [{fmt(lo)}, {fmt(hi)}]")
+            cells.append(paired_median(d))
         rows.append([f"`{s}`", *cells])
     out += [
         "Paired median of (HMM − dead reckoning) final error, km, with a 90 % bootstrap interval "
@@ -215,15 +215,7 @@ def _regions(rep: EvaluationReport, image_dir: str | None) -> list[str]:
         out += [f"### `{s}`", ""]
         if image_dir is not None:
             out += [f"![error by region, {s}]({image_dir}/region_{slug(s)}.png)", ""]
-        rows = [
-            [c]
-            + [
-                f"{fmt(median(rep.errors(s, 'region', c, m, 'final_km')))} / "
-                f"{fmt(median(rep.errors(s, 'region', c, m, 'summed_km')), 0)}"
-                for m in fair
-            ]
-            for c in regions
-        ]
+        rows = [[c, *[final_summed(rep, s, "region", c, m) for m in fair]] for c in regions]
         out += ["Median final / summed error (km):", "", table(["region", *[rep.label(m) for m in fair]], rows), ""]
     return out
 

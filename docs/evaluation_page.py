@@ -1,13 +1,32 @@
 """Regenerating ``docs/evaluation.md``: build the sample's two models, run both evaluations and
 both calibration grids, and fill the page's tables and figures.
 
-``python -m driftloc.evaluation.page`` (from the repository root) rewrites the page in place;
-``--quick --out OTHER.md`` does the same on a small run (minutes) without touching the docs.
+Run from the repository root::
+
+    python docs/evaluation_page.py            # rewrites docs/evaluation.md and docs/img/evaluation/
+                                              # (about 40 minutes under nice on this machine)
+    python docs/evaluation_page.py --quick --out /tmp/evaluation.md   # a small run (minutes)
+
+The page is a template: prose written by hand, tables in generated blocks, figures by name. A
+generated block is
+
+.. code-block:: markdown
+
+    <!-- table: headline -->
+    | ... the table ... |
+    <!-- /table -->
+
+and is replaced by the table of that name (indented as the markers are, e.g. inside a list
+item); the tables are :data:`driftloc.evaluation.report.page.TABLES`. A figure is a link
+``img/evaluation/NAME.png``: ``euler_NAME`` is the Euler report's figure ``NAME``, any other the
+default report's. A markdown table outside a block is an error, so that every table on the page
+is generated.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import sys
 from collections.abc import Callable, Sequence
@@ -15,12 +34,77 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from driftloc.evaluation.calibrate import calibrate
-from driftloc.evaluation.config import EvaluationConfig
-from driftloc.evaluation.page.tables import TABLES, PageInputs
-from driftloc.evaluation.page.template import block_names, figures, fill
-from driftloc.evaluation.results import EvaluationReport
-from driftloc.evaluation.runner import run_evaluation
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's driftloc
+
+from driftloc.evaluation.calibrate import calibrate  # noqa: E402
+from driftloc.evaluation.config import EvaluationConfig  # noqa: E402
+from driftloc.evaluation.report.page import TABLES, PageInputs  # noqa: E402
+from driftloc.evaluation.results import EvaluationReport  # noqa: E402
+from driftloc.evaluation.runner import run_evaluation  # noqa: E402
+
+# ------------------------------------------------------------------------------- the template
+
+BLOCK = re.compile(
+    r"^(?P<indent>[ \t]*)<!-- table: (?P<name>[a-z0-9-]+) -->\n(?P<body>.*?)^(?P=indent)<!-- /table -->$", re.M | re.S
+)
+FIGURE = re.compile(r"\]\(img/evaluation/(?P<name>[A-Za-z0-9_]+)\.png\)")
+#: the prefix of the Euler report's figures on the page
+EULER_PREFIX = "euler_"
+
+
+def block_names(page: str) -> list[str]:
+    """Names of the generated blocks, in page order."""
+    return [m["name"] for m in BLOCK.finditer(page)]
+
+
+def tables_outside_blocks(page: str) -> list[int]:
+    """1-based numbers of the lines that start a markdown table outside every generated block
+    (fenced code is not markdown)."""
+    spans = [(m.start(), m.end()) for m in BLOCK.finditer(page)]
+    out, pos, fenced, previous_table = [], 0, False, False
+    for number, line in enumerate(page.split("\n"), start=1):
+        start = pos
+        pos += len(line) + 1
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        is_table = not fenced and line.lstrip().startswith("|")
+        inside = any(a <= start < b for a, b in spans)
+        if is_table and not previous_table and not inside:
+            out.append(number)
+        previous_table = is_table
+    return out
+
+
+def fill(page: str, table: Callable[[str], str]) -> str:
+    """``page`` with every generated block's body replaced by ``table(name)``; ``ValueError``
+    naming the first table outside the blocks."""
+    outside = tables_outside_blocks(page)
+    if outside:
+        raise ValueError(f"line {outside[0]}: a table outside the generated blocks (<!-- table: NAME -->)")
+
+    def body(m: re.Match[str]) -> str:
+        pad = m["indent"]
+        lines = [pad + line for line in table(m["name"]).rstrip().split("\n")]
+        return "\n".join([f"{pad}<!-- table: {m['name']} -->", *lines, f"{pad}<!-- /table -->"])
+
+    return BLOCK.sub(body, page)
+
+
+def figures(page: str) -> list[tuple[str, str, str]]:
+    """``(page name, report, report figure name)`` of every figure the page shows, with report
+    ``"default"`` or ``"euler"``, in page order without repeats."""
+    seen: dict[str, tuple[str, str, str]] = {}
+    for m in FIGURE.finditer(page):
+        name = m["name"]
+        if name.startswith(EULER_PREFIX):
+            seen.setdefault(name, (name, "euler", name.removeprefix(EULER_PREFIX)))
+        else:
+            seen.setdefault(name, (name, "default", name))
+    return list(seen.values())
+
+
+# ------------------------------------------------------------------------------- the run
 
 #: the settings of the page: the two headline settings first, then the sector-compass ones for
 #: comparison; the other-record truth is record 3 of the sample (3 h later: the shipped sample has
@@ -39,7 +123,7 @@ class PageRun:
     #: the methods of the Euler model's evaluation (the page compares only these across models)
     euler_methods: tuple[str, ...] = ("hmm", "hmm_end", "dead_reckoning", "particle_filter", "straight_line")
     #: the evaluations of the tidal series' models (experiment 1 only; the truths are set per
-    #: model, :data:`~driftloc.evaluation.page.series.SERIES_MODELS`)
+    #: model, :data:`~driftloc.evaluation.report.series.SERIES_MODELS`)
     series: EvaluationConfig = field(
         default_factory=lambda: EvaluationConfig(
             runs=30, steps=(2, 4, 6, 8), experiments=("length",), particles=300, smoother_particles=100
@@ -159,11 +243,11 @@ def series_reports(
     work: Path, run: PageRun, *, progress: bool, say: Callable[[str], None]
 ) -> dict[str, EvaluationReport]:
     """Write the tidal series (``work/tidal.nc``), build its models
-    (:data:`~driftloc.evaluation.page.series.SERIES_MODELS`, into ``work/models/tidal-*``) and
+    (:data:`~driftloc.evaluation.report.series.SERIES_MODELS`, into ``work/models/tidal-*``) and
     evaluate each (reports in ``work/reports/tidal-*``): ``rk4-forecast`` on all, ``later-day``
     on the frozen models of the first day. Returns the reports by model label."""
     from driftloc.build import build_model
-    from driftloc.evaluation.page.series import LATER_MODELS, SERIES_MODELS
+    from driftloc.evaluation.report.series import LATER_MODELS, SERIES_MODELS
     from driftloc.roms import read_layer
     from driftloc.sample import SAMPLE_DT_S, tidal_series
 
@@ -190,9 +274,9 @@ def series_reports(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m driftloc.evaluation.page``: see the module docs."""
+    """``python docs/evaluation_page.py``: see the module docs."""
     p = argparse.ArgumentParser(
-        prog="python -m driftloc.evaluation.page",
+        prog="python docs/evaluation_page.py",
         description="Regenerate docs/evaluation.md: its tables and figures from new evaluations of the sample.",
     )
     p.add_argument("--template", default="docs/evaluation.md", help="the page to fill (default docs/evaluation.md)")
@@ -214,3 +298,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(f"{written['page']} ({len(written) - 1} figures)")
     return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

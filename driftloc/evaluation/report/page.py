@@ -1,4 +1,6 @@
-"""The tables of ``docs/evaluation.md``, each from the reports it summarises.
+"""The tables of ``docs/evaluation.md``, each from the reports it summarises (the page is
+filled by ``python docs/evaluation_page.py``; the series' tables are :mod:`.series`, the
+targets' :mod:`.honest`).
 
 ``default`` is the report of the default (RK4 flow-map) model, ``euler`` the same evaluation of
 the paper's Euler-step chain on the same drifters. Every function returns one markdown table;
@@ -14,7 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from driftloc.evaluation.config import describe
-from driftloc.evaluation.page import honest, series
+from driftloc.evaluation.report import honest, series
+from driftloc.evaluation.report.cells import final_summed, paired_median
 from driftloc.evaluation.report.format import fmt, pct, table
 from driftloc.evaluation.report.selection import (
     START_VARIANTS,
@@ -25,7 +28,7 @@ from driftloc.evaluation.report.selection import (
     present,
 )
 from driftloc.evaluation.results import EvaluationReport
-from driftloc.evaluation.stats import Comparison, bootstrap_interval, median, win_rate
+from driftloc.evaluation.stats import Comparison, median, win_rate
 
 #: the three methods of the headline cells "HMM / dead reckoning / particle filter"
 HEADLINE: tuple[str, ...] = ("hmm", "dead_reckoning", "particle_filter")
@@ -35,7 +38,7 @@ _INTEGRATORS = {"rk4": "RK4", "euler": "Euler"}
 @dataclass(frozen=True, eq=False)
 class PageInputs:
     """What the page is made from: the two reports of the sample, the two calibration grid
-    tables and the reports of the tidal series' models (:mod:`~driftloc.evaluation.page.series`:
+    tables and the reports of the tidal series' models (:mod:`~driftloc.evaluation.report.series`:
     model label -> report)."""
 
     default: EvaluationReport
@@ -169,9 +172,7 @@ def headline(rep: EvaluationReport) -> str:
 
 def _paired(a: NDArray[np.float64], b: NDArray[np.float64]) -> str:
     """``median(a - b) [90 % interval] win rate of a``."""
-    d = a - b
-    lo, hi = bootstrap_interval(d)
-    return f"{fmt(median(d))} [{fmt(lo)}, {fmt(hi)}] {pct(win_rate(a, b))}"
+    return f"{paired_median(a - b)} {pct(win_rate(a, b))}"
 
 
 def paired(rep: EvaluationReport, baseline: str, pooled: bool = False) -> str:
@@ -252,9 +253,6 @@ def versus(default: EvaluationReport, euler: EvaluationReport) -> str:
         if not same_drifters(default, euler, s):
             continue
         a, b = _final(default, s, "hmm"), _final(euler, s, "hmm")
-        d = a - b
-        lo, hi = bootstrap_interval(d)
-
         off_d, off_e = default.truth_facts(s), euler.truth_facts(s)
         end_d = median(_final(default, s, "hmm_end", metric="mean_km"))
         end_e = median(_final(euler, s, "hmm_end", metric="mean_km"))
@@ -263,7 +261,7 @@ def versus(default: EvaluationReport, euler: EvaluationReport) -> str:
                 f"`{s}`",
                 f"{pct(off_e.off_support)} → {pct(off_d.off_support)}",
                 f"{fmt(median(b))} → {fmt(median(a))}",
-                f"{fmt(median(d))} [{fmt(lo)}, {fmt(hi)}]",
+                paired_median(a - b),
                 f"{pct(float(np.mean(a < b)))} / {pct(float(np.mean(a > b)))}",
                 f"{fmt(end_e)} → {fmt(end_d)}",
                 f"{_reduction(euler, s, 'dead_reckoning')} → {_reduction(default, s, 'dead_reckoning')}",
@@ -291,11 +289,7 @@ def regions(rep: EvaluationReport) -> str:
     rows = []
     for region in rep.configs("region"):
         for i, s in enumerate(rep.settings()):
-            cells = [
-                f"{fmt(median(rep.errors(s, 'region', region, m, 'final_km')))} / "
-                f"{fmt(median(rep.errors(s, 'region', region, m, 'summed_km')), 0)}"
-                for m in methods_
-            ]
+            cells = [final_summed(rep, s, "region", region, m) for m in methods_]
             rows.append([f"{region} ({sizes.get(region, '?')} cells)" if i == 0 else "", f"`{s}`", *cells])
     return table(["region", "setting", *[rep.label(m) for m in methods_]], rows)
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from driftloc.evaluation.page.honest import coverage_cell
 from driftloc.evaluation.report.format import fmt, table
+from driftloc.evaluation.report.honest import coverage_cell
 from driftloc.evaluation.results import EvaluationReport
 from driftloc.evaluation.stats import median
 from driftloc.evaluation.targets import end_fix_target, final_target
