@@ -1,62 +1,16 @@
-"""Domain exceptions of the service and their ONE mapping to RFC 9457 problem details.
+"""Domain exceptions of the service: plain exceptions raised where a problem is found.
 
-Everything that can go wrong in a request is an exception raised where the problem is found:
-the service's own :class:`ServiceError` subclasses (each carrying its status, type slug and
-title), the science core's :mod:`driftloc.errors`, request validation errors, Starlette's
-``HTTPException`` (404/405/413 ... with its headers kept) and database outages. :func:`problem_for`
-turns any of them into a :class:`Problem`: the HTTP API answers with it
-(:mod:`service.api.problems`), the zenoh gateway sends it as its error reply, and the ingest
-pipeline stores it with a log it could not localize.
+Each :class:`ServiceError` subclass names its problem (HTTP status, type slug, title) as class
+data; the answer made of it, RFC 9457 problem details, is :func:`service.problems.problem_for`
+(the HTTP API's framework errors on top: :mod:`service.api.problems`). Nothing here knows a web
+framework or the database.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from http import HTTPStatus
-from typing import Any, ClassVar, Literal
-
-from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ConfigDict, Field
-from sqlalchemy.exc import DBAPIError, DisconnectionError, OperationalError
-from sqlalchemy.exc import TimeoutError as PoolTimeoutError
-from starlette.exceptions import HTTPException as StarletteHTTPException
-
-from driftloc.errors import DriftlocError, ImpossibleLogError, LogError, ModelError
-
-PROBLEM_MEDIA_TYPE = "application/problem+json"
-TYPE_PREFIX = "urn:driftloc:problem:"
-
-Missing = Literal["region", "depth", "date"]
-
-
-class FieldError(BaseModel):
-    """One validation problem: where (``loc``), what (``msg``) and pydantic's error ``type``."""
-
-    loc: list[str | int]
-    msg: str
-    type: str
-
-
-class Problem(BaseModel):
-    """RFC 9457 problem details, with the extensions this service uses."""
-
-    model_config = ConfigDict(extra="allow")
-
-    type: str = Field("about:blank", description="URI identifying the problem type")
-    title: str
-    status: int = Field(ge=100, le=599)
-    detail: str | None = None
-    instance: str | None = Field(None, description="request path the problem occurred on")
-    errors: list[FieldError] | None = Field(None, description="validation errors, one per field")
-    missing: list[Missing] | None = Field(
-        None, description="what no registered model offers for a log: region, depth or date"
-    )
-    log_url: str | None = Field(None, description="where the stored log can be read")
-    rejected_url: str | None = Field(
-        None, description="where the refused upload is kept (GET it with an operator key)"
-    )
-    step: int | None = Field(None, description="first compass reading no state can explain")
-
+from typing import Any, ClassVar
 
 # --------------------------------------------------------------------------- service exceptions
 
@@ -151,6 +105,16 @@ class WorkOverBudget(LogRejected):
     slug, title = "work-over-budget", "The log is too large for its model"
 
 
+class BodyTooLarge(ServiceError):
+    """A request body or zenoh payload above ``DRIFTLOC_MAX_BODY_BYTES``."""
+
+    status, slug, title = 413, "body-too-large", HTTPStatus.REQUEST_ENTITY_TOO_LARGE.phrase
+
+    @classmethod
+    def over(cls, limit: int) -> BodyTooLarge:
+        return cls(f"request body larger than the limit of {limit} bytes")
+
+
 class InvalidModelArtifact(ServiceError):
     status, slug, title = 422, "invalid-model", "Not a valid model artifact"
 
@@ -170,10 +134,12 @@ class InvalidRequest(ServiceError):
 
     @classmethod
     def from_errors(cls, errors: Sequence[Any], prefix: str | None = None) -> InvalidRequest:
+        """From pydantic's error dicts (``loc`` prefixed with ``prefix``): ``errors`` as
+        :func:`field_errors`, the detail one ``loc: msg`` per problem."""
         errs = field_errors(
             [{**e, "loc": (prefix, *e.get("loc", ()))} if prefix else e for e in errors]
         )
-        return cls(_summary(errs), errors=[e.model_dump() for e in errs])
+        return cls(_summary(errs), errors=errs)
 
 
 class InvalidCursor(ServiceError):
@@ -202,90 +168,18 @@ class NotReady(ServiceError):
     status, slug, title = 503, "not-ready", "Service not ready"
 
 
-class StoredProblem(ServiceError):
-    """Replays a problem stored with a log (an idempotent re-upload gets the same answer)."""
-
-    def __init__(self, problem: Mapping[str, Any]) -> None:
-        self.problem = Problem.model_validate(problem)
-        super().__init__(self.problem.detail or self.problem.title)
+# --------------------------------------------------------------------------- validation errors
 
 
-# --------------------------------------------------------------------------- the mapping
-
-#: other exception classes -> (status, slug, title); looked up along the MRO
-_TABLE: dict[type[BaseException], tuple[int, str, str]] = {
-    ImpossibleLogError: (422, "impossible-log", "Log impossible under the model"),
-    LogError: (422, "log-rejected", "The model rejects the log"),
-    ModelError: (422, "invalid-model", "Not a valid model artifact"),
-    DriftlocError: (422, "invalid-input", "Invalid input"),
-    OperationalError: (503, "database-unavailable", "Database unavailable"),
-    DisconnectionError: (503, "database-unavailable", "Database unavailable"),
-    PoolTimeoutError: (503, "database-unavailable", "Database unavailable"),
-}
-_RETRY_AFTER_S = "1"
-#: problem types of the HTTP errors Starlette raises itself (routing, the body limit)
-_HTTP_SLUGS = {
-    400: "bad-request", 404: "not-found", 405: "method-not-allowed", 413: "body-too-large",
-    415: "unsupported-media-type",
-}
+def _summary(errors: Sequence[Mapping[str, Any]]) -> str:
+    return "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors)
 
 
-def _lookup(exc: BaseException) -> tuple[int, str, str] | None:
-    for cls in type(exc).__mro__:
-        if cls in _TABLE:
-            return _TABLE[cls]
-    if isinstance(exc, DBAPIError) and exc.connection_invalidated:
-        return _TABLE[OperationalError]
-    return None
-
-
-def _summary(errors: Sequence[FieldError]) -> str:
-    return "; ".join(f"{'.'.join(map(str, e.loc))}: {e.msg}" for e in errors)
-
-
-def field_errors(errors: Sequence[Any]) -> list[FieldError]:
-    """pydantic / FastAPI error dicts as :class:`FieldError` (no input echoed back)."""
+def field_errors(errors: Sequence[Any]) -> list[dict[str, Any]]:
+    """pydantic / FastAPI error dicts as ``{"loc", "msg", "type"}`` (no input echoed back)."""
     out = []
     for err in errors:
         loc = [p if isinstance(p, int) else str(p) for p in err.get("loc", ())]
         msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
-        out.append(FieldError(loc=loc, msg=msg, type=str(err.get("type", "value_error"))))
+        out.append({"loc": loc, "msg": msg, "type": str(err.get("type", "value_error"))})
     return out
-
-
-def problem_for(exc: BaseException, instance: str | None = None) -> tuple[Problem, dict[str, str]]:
-    """The problem details and response headers for any exception."""
-    headers: dict[str, str] = {}
-    if isinstance(exc, StoredProblem):
-        problem = exc.problem.model_copy(update={"instance": instance})
-    elif isinstance(exc, ServiceError):
-        problem = Problem(
-            type=TYPE_PREFIX + exc.slug, title=exc.title, status=exc.status, detail=exc.detail,
-            instance=instance, **exc.extensions,
-        )
-        headers.update(exc.headers)
-    elif isinstance(exc, RequestValidationError):
-        return problem_for(InvalidRequest.from_errors(exc.errors()), instance)
-    elif isinstance(exc, StarletteHTTPException):
-        phrase = HTTPStatus(exc.status_code).phrase
-        detail = exc.detail if isinstance(exc.detail, str) and exc.detail != phrase else None
-        slug = _HTTP_SLUGS.get(exc.status_code, f"http-{exc.status_code}")
-        problem = Problem(type=TYPE_PREFIX + slug, title=phrase, status=exc.status_code, detail=detail,
-                          instance=instance)
-        headers.update(exc.headers or {})
-    elif (entry := _lookup(exc)) is not None:
-        status, slug, title = entry
-        detail = str(exc) if status < 500 else "the database cannot be reached; retry shortly"
-        extra: dict[str, Any] = {"step": exc.step} if isinstance(exc, ImpossibleLogError) else {}
-        problem = Problem(
-            type=TYPE_PREFIX + slug, title=title, status=status, detail=detail,
-            instance=instance, **extra,
-        )
-        if status == 503:
-            headers["Retry-After"] = _RETRY_AFTER_S
-    else:
-        problem = Problem(
-            type=TYPE_PREFIX + "internal-error", title="Internal server error", status=500,
-            detail="an unexpected error occurred; it has been logged", instance=instance,
-        )
-    return problem, headers

@@ -13,7 +13,8 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field
 
 from driftloc.log import LOG_ID_MAX_LENGTH, LOG_ID_PATTERN
-from service.errors import InvalidInput, Problem
+from service.errors import InvalidInput
+from service.problems import Problem
 from service.storage.tables import (
     Drifter,
     Log,

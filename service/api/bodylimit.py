@@ -3,16 +3,16 @@ plain text and bypasses the exception handlers)."""
 
 from __future__ import annotations
 
-from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.api.problems import refuse
+from service.errors import BodyTooLarge
 from service.ingest.dropped import DROPPED
 
 
-def _too_large(limit: int) -> HTTPException:
+def _too_large(limit: int) -> BodyTooLarge:
     DROPPED.add("too_large")
-    return HTTPException(413, detail=f"request body larger than the limit of {limit} bytes")
+    return BodyTooLarge.over(limit)
 
 
 class BodyLimitMiddleware:

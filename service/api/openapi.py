@@ -17,7 +17,7 @@ from pydantic.json_schema import models_json_schema
 from driftloc.log import CompassLog
 from service.api.deps import route_policies
 from service.api.problems import problem_responses
-from service.errors import Problem
+from service.problems import Problem
 from service.storage.tables import KeyRole
 
 SPEC_PATH = Path(__file__).resolve().parents[2] / "openapi" / "openapi.json"

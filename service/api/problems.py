@@ -1,6 +1,8 @@
 """Problem details over HTTP: every exception a request raises answered as
-``application/problem+json`` (the mapping itself is :func:`service.errors.problem_for`), a
-complete ``Allow`` on 405, and the OpenAPI entries of problem answers."""
+``application/problem+json``, a complete ``Allow`` on 405, and the OpenAPI entries of problem
+answers. The web framework's own exceptions (request validation, Starlette's 404/405/413 ...
+with their headers kept) are mapped here (:func:`http_problem_for`); every other exception by
+the service's one mapping, :func:`service.problems.problem_for`."""
 
 from __future__ import annotations
 
@@ -18,13 +20,37 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import Receive, Scope, Send
 
 from driftloc.errors import DriftlocError
-from service.errors import PROBLEM_MEDIA_TYPE, ServiceError, problem_for
+from service.errors import InvalidRequest, ServiceError
+from service.problems import PROBLEM_MEDIA_TYPE, TYPE_PREFIX, Problem, problem_for
 
 log = logging.getLogger(__name__)
 
+#: problem types of the HTTP errors Starlette raises itself (routing, the body limit)
+_HTTP_SLUGS = {
+    400: "bad-request", 404: "not-found", 405: "method-not-allowed", 413: "body-too-large",
+    415: "unsupported-media-type",
+}
+
+
+def http_problem_for(exc: BaseException, instance: str | None = None) -> tuple[Problem, dict[str, str]]:
+    """:func:`~service.problems.problem_for` with the web framework's exceptions: a request
+    validation error is an :class:`~service.errors.InvalidRequest`, Starlette's
+    ``HTTPException`` the problem of its status (its headers kept)."""
+    if isinstance(exc, RequestValidationError):
+        return problem_for(InvalidRequest.from_errors(exc.errors()), instance)
+    if isinstance(exc, StarletteHTTPException):
+        phrase = HTTPStatus(exc.status_code).phrase
+        detail = exc.detail if isinstance(exc.detail, str) and exc.detail != phrase else None
+        slug = _HTTP_SLUGS.get(exc.status_code, f"http-{exc.status_code}")
+        problem = Problem(type=TYPE_PREFIX + slug, title=phrase, status=exc.status_code, detail=detail,
+                          instance=instance)
+        return problem, dict(exc.headers or {})
+    return problem_for(exc, instance)
+
 
 def problem_response(exc: BaseException, instance: str | None = None) -> JSONResponse:
-    problem, headers = problem_for(exc, instance)
+    """The problem+json answer to ``exc`` (a 500 of an unexpected exception is logged)."""
+    problem, headers = http_problem_for(exc, instance)
     if problem.status >= 500 and not isinstance(exc, ServiceError):
         log.error("%s on %s", type(exc).__name__, instance, exc_info=exc)
     return JSONResponse(

@@ -31,7 +31,6 @@ from typing import Any
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
-from starlette.exceptions import HTTPException
 
 from service.client.protocol import (
     JSON,
@@ -44,10 +43,11 @@ from service.client.protocol import (
     read_secret,
     track_key,
 )
-from service.errors import InvalidInput, InvalidRequest, ServiceError, problem_for
+from service.errors import BodyTooLarge, InvalidInput, InvalidRequest, ServiceError
 from service.gateway.outbox import BATCH, Published, publish_pending
 from service.ingest.pipeline import IngestResult
 from service.polling import poll
+from service.problems import problem_for
 from service.schemas import LogOut
 from service.services import Services, make_services
 from service.settings import Settings
@@ -268,7 +268,7 @@ class Gateway:
             raise InvalidInput("the compass log (JSON) must be the payload")
         limit = self.services.settings.max_body_bytes
         if len(payload) > limit:
-            raise HTTPException(413, detail=f"request body larger than the limit of {limit} bytes")
+            raise BodyTooLarge.over(limit)
         raw, api_key = split_upload(payload, attachment)
         return self.services.upload(drifter_id, raw, api_key=api_key)
 

@@ -16,7 +16,8 @@ from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 from sqlalchemy.sql.elements import ColumnElement
 
-from service.errors import ProcessingFailed, problem_for
+from service.errors import ProcessingFailed
+from service.problems import problem_for
 from service.schemas import log_path
 from service.storage.tables import Log, LogStatus
 from service.storage.types import utcnow

@@ -62,13 +62,12 @@ from service.errors import (
     LogRejected,
     NoMatchingModel,
     ServiceError,
-    StoredProblem,
     WorkOverBudget,
-    problem_for,
 )
 from service.ingest.dropped import DROPPED
 from service.ingest.leases import ABANDONED, claim, lease_until, reopen
 from service.ingest.parse import check_times, content_hash, parse_upload
+from service.problems import StoredProblem, problem_for
 from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, log_path
 from service.storage.engine import DIALECT_INSERTS
 from service.storage.keys import authenticate

@@ -11,7 +11,8 @@ from typing import Any
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from service.errors import Problem, RejectedLogNotFound
+from service.errors import RejectedLogNotFound
+from service.problems import Problem
 from service.storage.engine import DIALECT_INSERTS
 from service.storage.pagination import Keyset, parse_int
 from service.storage.tables import RejectedLog, RejectedStatus

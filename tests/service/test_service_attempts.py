@@ -12,9 +12,10 @@ import pytest
 from sqlalchemy import select
 
 import service.ingest.pipeline as pipeline
-from service.errors import ProcessingFailed, StoredProblem, WorkOverBudget
+from service.errors import ProcessingFailed, WorkOverBudget
 from service.ingest.pipeline import ingest_log
 from service.ingest.recovery import recover
+from service.problems import StoredProblem
 from service.storage.tables import Log, LogStatus, TrackRecord
 
 

@@ -20,9 +20,9 @@ from sqlalchemy import select
 
 from service.api.app import create_app
 from service.api.deps import route_policies
-from service.errors import Problem
 from service.ingest.pipeline import ingest_log
 from service.jobs.queue import enqueue
+from service.problems import Problem
 from service.settings import Settings
 from service.storage.keys import KeyStore, create_key, digest, revoke_key
 from service.storage.rejected import store_rejected

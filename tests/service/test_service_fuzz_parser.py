@@ -15,8 +15,9 @@ from hypothesis import strategies as st
 
 from driftloc.compass import SYMBOLS
 from driftloc.log import CompassLog
-from service.errors import InvalidRequest, problem_for
+from service.errors import InvalidRequest
 from service.ingest.parse import parse_upload
+from service.problems import problem_for
 
 EXAMPLES = int(os.environ.get("DRIFTLOC_FUZZ_EXAMPLES", "300"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
