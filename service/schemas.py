@@ -6,15 +6,15 @@ uses (pages, health, GeoJSON documents) are in :mod:`service.api.schemas`.
 
 from __future__ import annotations
 
-import re
+from collections.abc import Sequence
 from datetime import datetime, timedelta
 from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from driftloc.log import LOG_ID_MAX_LENGTH, LOG_ID_PATTERN
-from service.errors import InvalidInput
 from service.problems import Problem
+from service.storage.logs import StoredLog
 from service.storage.tables import (
     Drifter,
     Log,
@@ -31,18 +31,6 @@ DrifterId = Annotated[
     str, Field(min_length=1, max_length=LOG_ID_MAX_LENGTH, pattern=LOG_ID_PATTERN)
 ]
 LogId = DrifterId
-
-
-_ID_RE = re.compile(LOG_ID_PATTERN)
-
-
-def check_drifter_id(drifter_id: str) -> None:
-    """:class:`InvalidInput` unless ``drifter_id`` is a valid drifter id (as :data:`DrifterId`)."""
-    if not (0 < len(drifter_id) <= LOG_ID_MAX_LENGTH and _ID_RE.match(drifter_id)):
-        raise InvalidInput(
-            f"drifter id {drifter_id[:LOG_ID_MAX_LENGTH]!r} must be 1-{LOG_ID_MAX_LENGTH} "
-            "letters, digits, '.', '_' or '-', starting with a letter or digit"
-        )
 
 
 def end_time(start: datetime, n_steps: int, interval_s: float) -> datetime:
@@ -180,10 +168,26 @@ class LogOut(Out):
         )
 
 
+    @classmethod
+    def of(cls, stored: StoredLog) -> LogOut:
+        """The view of a stored log with its region and last point."""
+        last = PointOut(**stored.last) if stored.last is not None else None
+        return cls.from_row(stored.row, region=stored.region, last=last)
+
+
+def log_outs(stored: Sequence[StoredLog]) -> list[LogOut]:
+    """The views of stored logs (:func:`service.storage.logs.stored_logs`), in their order."""
+    return [LogOut.of(s) for s in stored]
+
+
 class LogDetail(LogOut):
     """A stored log with the request body it arrived in, verbatim."""
 
     raw: str = Field(description="the uploaded log exactly as received")
+
+    @classmethod
+    def of(cls, stored: StoredLog) -> LogDetail:
+        return cls(**LogOut.of(stored).model_dump(), raw=stored.row.raw)
 
 
 class RejectedLogOut(Out):

@@ -23,8 +23,8 @@ from typing import Any
 from sqlalchemy import and_, or_, select
 from sqlalchemy.orm import Session
 
-from service.schemas import LogOut
-from service.storage.logs import log_outs
+from service.schemas import LogOut, log_outs
+from service.storage.logs import stored_logs
 from service.storage.tables import Log, LogStatus, Region, TrackRecord
 from service.storage.tracks import decode
 
@@ -80,7 +80,7 @@ def log_events(session: Session, rows: Sequence[Log]) -> list[Event]:
     """The events of the done logs ``rows``, in the order of ``rows`` (a log's in the order of
     :class:`EventType`)."""
     events: list[Event] = []
-    for row, out in zip(rows, log_outs(session, rows), strict=True):
+    for row, out in zip(rows, log_outs(stored_logs(session, rows)), strict=True):
         if out.last is None:  # not done (or its track is gone): nothing to tell
             continue
         last = out.last.model_dump(mode="json")

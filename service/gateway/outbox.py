@@ -18,8 +18,8 @@ from datetime import timedelta
 
 from sqlalchemy.orm import Session
 
-from service.schemas import LogOut
-from service.storage.logs import log_outs
+from service.schemas import LogOut, log_outs
+from service.storage.logs import stored_logs
 from service.storage.outbox import mark_taken, take_pending
 from service.storage.tables import UNPUBLISHED, Log
 from service.storage.types import utcnow
@@ -53,7 +53,7 @@ def publish_pending(
         now = utcnow()
         cutoff = None if max_age_s is None else now - timedelta(seconds=max_age_s)
         fresh = [r for r in rows if cutoff is None or r.processed_at is None or r.processed_at >= cutoff]
-        for out in log_outs(session, fresh):
+        for out in log_outs(stored_logs(session, fresh)):
             publish(out)
         mark_taken(session, Log.published_at, rows, now)
         session.commit()

@@ -68,10 +68,11 @@ from service.ingest.dropped import DROPPED
 from service.ingest.leases import ABANDONED, claim, lease_until, reopen
 from service.ingest.parse import check_times, content_hash, parse_upload
 from service.problems import StoredProblem, problem_for
-from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, log_path
+from service.schemas import LogOut, PointOut, RegionOut, log_path
+from service.storage.drifters import check_drifter_id
 from service.storage.engine import DIALECT_INSERTS
 from service.storage.keys import authenticate
-from service.storage.logs import log_outs
+from service.storage.logs import stored_logs
 from service.storage.modelcache import LoadedModel
 from service.storage.registry import ModelRegistry
 from service.storage.rejected import record_outcome, rejected_path, store_rejected
@@ -318,7 +319,7 @@ def _resume(
                 log_url=log_path(drifter_id, compass_log.log_id),
             )
         if row.status == LogStatus.done:
-            return IngestResult(log_outs(session, [row])[0], True)
+            return IngestResult(LogOut.of(stored_logs(session, [row])[0]), True)
         if row.status == LogStatus.failed and row.problem:
             if not retry_failed:
                 raise StoredProblem(row.problem)

@@ -26,7 +26,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.access import Principal, invalid_key
 from service.errors import InvalidInput, NotFound
-from service.schemas import check_drifter_id
+from service.storage.drifters import check_drifter_id
 from service.storage.tables import ApiKey, KeyRole
 from service.storage.types import utcnow
 

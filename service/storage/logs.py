@@ -1,16 +1,17 @@
-"""Read side of the stored logs: one log, a drifter's logs page by page, and their API views with
-region and last point."""
+"""Read side of the stored logs: one log, a drifter's logs page by page, each with its region and
+its track's last point (:class:`StoredLog`; the API's views are :class:`service.schemas.LogOut`)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from datetime import datetime
+from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.errors import LogNotFound
-from service.schemas import LogDetail, LogOut, PointOut
 from service.storage.drifters import get_drifter
 from service.storage.pagination import Keyset, parse_datetime, parse_int
 from service.storage.tables import Log, LogStatus, Region
@@ -27,33 +28,35 @@ def get_log_row(session: Session, drifter_id: str, log_id: str) -> Log:
     return row
 
 
-def log_outs(session: Session, rows: Sequence[Log]) -> list[LogOut]:
-    """API views of stored logs, with region and last point of the processed ones (two
-    queries for any number of logs)."""
+@dataclass(frozen=True, eq=False)
+class StoredLog:
+    """A stored log with what its views show: the row, its region and its track's last point
+    (:func:`~service.storage.tracks.point_at`'s fields), both ``None`` until it is done."""
+
+    row: Log
+    region: Region | None = None
+    last: Mapping[str, Any] | None = None
+
+
+def stored_logs(session: Session, rows: Sequence[Log]) -> list[StoredLog]:
+    """``rows`` with the region and last point of the processed ones (two queries for any
+    number of logs), in the order of ``rows``."""
     ids = [r.id for r in rows]
     if not ids:
         return []
     regions = {g.log_pk: g for g in session.scalars(select(Region).where(Region.log_pk.in_(ids)))}
     lasts = last_points(session, [r.id for r in rows if r.status == LogStatus.done])
-    return [
-        LogOut.from_row(r, region=regions.get(r.id), last=PointOut(**lasts[r.id]) if r.id in lasts else None)
-        for r in rows
-    ]
-
-
-def log_detail(session: Session, row: Log) -> LogDetail:
-    (out,) = log_outs(session, [row])
-    return LogDetail(**out.model_dump(), raw=row.raw)
+    return [StoredLog(r, regions.get(r.id), lasts.get(r.id)) for r in rows]
 
 
 def list_logs(
     session: Session, drifter_id: str, *, limit: int, cursor: str | None
-) -> tuple[list[LogOut], str | None]:
+) -> tuple[list[StoredLog], str | None]:
     get_drifter(session, drifter_id)
     rows, nxt = LOG_ORDER.page(
         session, select(Log).where(Log.drifter_id == drifter_id), limit=limit, cursor=cursor
     )
-    return log_outs(session, rows), nxt
+    return stored_logs(session, rows), nxt
 
 
 #: failed logs across the fleet, oldest first (the ``status`` index finds them)
@@ -62,14 +65,14 @@ FAILED_ORDER = Keyset(columns=(Log.id,), parsers=(parse_int,))
 
 def list_failed(
     session: Session, *, drifter_id: str | None, limit: int, cursor: str | None
-) -> tuple[list[LogOut], str | None]:
+) -> tuple[list[StoredLog], str | None]:
     """The logs stored ``failed`` (of one drifter if given) with their problem and attempts, in
     the order they were stored: what an operator reprocesses after a fix."""
     stmt = select(Log).where(Log.status == LogStatus.failed)
     if drifter_id is not None:
         stmt = stmt.where(Log.drifter_id == drifter_id)
     rows, nxt = FAILED_ORDER.page(session, stmt, limit=limit, cursor=cursor)
-    return log_outs(session, rows), nxt
+    return stored_logs(session, rows), nxt
 
 
 def track_warnings(session: Session, drifter_id: str, log_ids: Sequence[str]) -> list[str]:

@@ -26,8 +26,8 @@ def list_drifters(
     limit: Limit = DEFAULT_PAGE, cursor: Cursor = None,
 ) -> Page[DrifterOut]:
     """The fleet with each drifter's last known position, region and time."""
-    items, nxt = stored.list_drifters(session, limit=limit, cursor=cursor)
-    return page(request, response, items, nxt)
+    rows, nxt = stored.list_drifters(session, limit=limit, cursor=cursor)
+    return page(request, response, [DrifterOut.from_row(r) for r in rows], nxt)
 
 
 @router.get(

@@ -17,7 +17,7 @@ from service.api.problems import problem_responses
 from service.api.routes.logs import created
 from service.api.routes.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, LogIdPath
 from service.api.schemas import Page
-from service.schemas import LogOut
+from service.schemas import LogOut, log_outs
 from service.storage import logs as stored
 
 router = APIRouter(tags=["logs"])
@@ -36,7 +36,7 @@ def list_failed(
     """The logs stored ``failed`` across the fleet (oldest first), each with its problem and
     ``attempts``: the ones to reprocess once their cause is fixed."""
     items, nxt = stored.list_failed(session, drifter_id=drifter_id, limit=limit, cursor=cursor)
-    return page(request, response, items, nxt)
+    return page(request, response, log_outs(items), nxt)
 
 
 @router.post(

@@ -13,7 +13,7 @@ from service.api.problems import problem_responses
 from service.api.routes.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, LogIdPath
 from service.api.schemas import Page, TrackFeature
 from service.ingest.pipeline import IngestResult
-from service.schemas import LogDetail, LogOut
+from service.schemas import LogDetail, LogOut, log_outs
 from service.storage import logs as stored
 from service.storage.tracks import read_track
 
@@ -81,7 +81,7 @@ def list_logs(
 ) -> Page[LogOut]:
     """The drifter's logs by start time, with status and result."""
     items, nxt = stored.list_logs(session, drifter_id, limit=limit, cursor=cursor)
-    return page(request, response, items, nxt)
+    return page(request, response, log_outs(items), nxt)
 
 
 @router.get(
@@ -90,7 +90,8 @@ def list_logs(
 )
 def get_log(drifter_id: DrifterIdPath, log_id: LogIdPath, session: ReadSessionDep) -> LogDetail:
     """One stored log: status, result or problem, and the upload verbatim."""
-    return stored.log_detail(session, stored.get_log_row(session, drifter_id, log_id))
+    (log,) = stored.stored_logs(session, [stored.get_log_row(session, drifter_id, log_id)])
+    return LogDetail.of(log)
 
 
 @router.get(
