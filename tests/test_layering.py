@@ -1,14 +1,19 @@
 """The layering of driftloc and the service, checked over the imports of every module (an AST walk,
-nothing is imported):
+nothing is imported), and the size of every module.
 
-* ``driftloc`` never imports ``service``;
-* ``service.client`` (the drifter side) imports no other module of ``service``;
-* the service's layers only import downwards: ``storage`` nothing of the front doors above it,
-  ``ingest`` nothing of the API, gateway, jobs, dashboard or CLI, and so on (:data:`FORBIDDEN`);
-* no import cycles among the modules of ``driftloc`` and ``service``.
+* **Deny by default**: every package of ``driftloc`` and ``service`` (and each top-level module of
+  ``service``, a layer of its own) is a *unit* listed in :data:`ALLOWED` with the units it may
+  import; importing any other unit of the tree fails, and so does a package that is not listed
+  (a new package is constrained from the start). A new top-level module of ``driftloc`` joins
+  the core (``driftloc``), one of ``service`` the bare package (``service``: it may import
+  nothing of the tree until it is listed). Hence: ``driftloc`` never imports ``service``; no
+  unit of ``service`` imports ``driftloc.evaluation``; ``service.client`` (the drifter side)
+  imports nothing of the server; the service's layers only import downwards.
+* No import cycles among the modules of ``driftloc`` and ``service``.
+* No module of ``driftloc/``, ``service/`` or ``bench/`` is over :data:`MAX_LINES` lines.
 
 How imports count: an import anywhere in a module (at its top, inside a function, under ``if
-TYPE_CHECKING:``) is a dependency for the first three rules: importing lazily does not make a
+TYPE_CHECKING:``) is a dependency for the allow lists: importing lazily does not make a
 dependency go away. For cycles, the imports that run when a module is imported count (module
 level, not ``TYPE_CHECKING``): those are the cycles that break at import time or make the
 order of imports matter. In ``service`` imports inside functions count for cycles too (a lazy
@@ -23,38 +28,71 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 import pytest
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("driftloc", "service")
+#: the trees whose modules the line cap covers
+CAPPED = ("driftloc", "service", "bench")
+MAX_LINES = 700
 
 Kind = Literal["module", "function", "type-checking"]
 
-#: (importer prefix, imported prefix, why): a module under the first may not import one under the second
-FORBIDDEN: tuple[tuple[str, str, str], ...] = (
-    ("driftloc", "service", "the science core knows nothing of the service"),
-    *(
-        (low, high, "a lower layer imports nothing of the layers above it")
-        for low, highs in {
-            "service.settings": ("service.",),
-            "service.errors": ("service.",),
-            "service.storage": (
-                "service.api", "service.ingest", "service.gateway", "service.jobs", "service.dashboard",
-                "service.cli", "service.client", "service.services", "service.forwarding",
-            ),
-            "service.access": ("service.api", "service.ingest", "service.gateway", "service.jobs", "service.cli"),
-            "service.schemas": ("service.api", "service.ingest", "service.gateway", "service.jobs", "service.cli"),
-            "service.ingest": ("service.api", "service.gateway", "service.jobs", "service.dashboard", "service.cli"),
-            "service.services": ("service.api", "service.gateway", "service.jobs", "service.dashboard", "service.cli"),
-            "service.gateway": ("service.api", "service.jobs", "service.dashboard", "service.cli"),
-            "service.jobs": ("service.api", "service.gateway", "service.dashboard", "service.cli"),
-            "service.forwarding": ("service.api", "service.gateway", "service.jobs", "service.dashboard", "service.cli"),
-            "service.dashboard": ("service.api", "service.gateway", "service.jobs", "service.cli"),
-            "service.api": ("service.cli",),
-        }.items()
-        for high in highs
-    ),
-)
+_CORE = "driftloc"  # the core's top-level modules: cellmap, cells, model, log, geo, ...
+_SCIENCE = (_CORE, "driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftloc.roms")
+
+#: unit -> the other units its modules may import (a unit always imports itself). A unit is a
+#: package, or a module listed here on its own (the service's top-level layers, driftloc.demo).
+ALLOWED: dict[str, tuple[str, ...]] = {
+    # the science core
+    _CORE: ("driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftloc.roms"),
+    "driftloc.analysis": (_CORE,),
+    "driftloc.flow": (_CORE,),
+    "driftloc.roms": (_CORE,),
+    "driftloc.hmm": (_CORE, "driftloc.analysis", "driftloc.hmm.kernels"),
+    "driftloc.hmm.kernels": ("driftloc.hmm",),
+    "driftloc.calibration": (_CORE, "driftloc.hmm", "driftloc.roms"),
+    # the evaluation, above the core; only the command line (demo) uses it
+    "driftloc.evaluation": (*_SCIENCE, "driftloc.calibration", "driftloc.evaluation.methods",
+                            "driftloc.evaluation.report", "driftloc.evaluation.truth"),
+    "driftloc.evaluation.methods": (_CORE, "driftloc.evaluation", "driftloc.flow", "driftloc.hmm"),
+    "driftloc.evaluation.truth": (_CORE, "driftloc.evaluation", "driftloc.flow", "driftloc.hmm"),
+    "driftloc.evaluation.report": ("driftloc.evaluation",),
+    "driftloc.demo": (*_SCIENCE, "driftloc.evaluation", "driftloc.evaluation.methods", "driftloc.evaluation.truth"),
+    # the service, bottom up
+    "service": (),
+    "service.client": (),  # the drifter side: nothing of the server
+    "service.settings": (),
+    "service.polling": (),
+    "service.errors": (),
+    "service.problems": (_CORE, "service.errors"),
+    "service.access": ("service.errors", "service.storage"),
+    "service.storage": (_CORE, "driftloc.hmm", "service.access", "service.errors", "service.problems"),
+    "service.storage.migrations": ("service.settings", "service.storage"),
+    "service.storage.migrations.versions": ("service.storage",),
+    "service.schemas": (_CORE, "service.errors", "service.problems", "service.storage"),
+    "service.ingest": (*_SCIENCE, "service.access", "service.errors", "service.problems", "service.schemas",
+                       "service.storage"),
+    "service.services": ("service.access", "service.errors", "service.ingest", "service.settings", "service.storage"),
+    "service.forwarding": ("service.polling", "service.schemas", "service.services", "service.settings",
+                           "service.storage"),
+    "service.gateway": ("service.client", "service.errors", "service.ingest", "service.polling", "service.problems",
+                        "service.schemas", "service.services", "service.settings", "service.storage"),
+    "service.jobs": (*_SCIENCE, "driftloc.calibration", "service.errors", "service.ingest", "service.services",
+                     "service.settings", "service.storage"),
+    "service.dashboard": (_CORE, "driftloc.analysis"),
+    "service.api": (_CORE, "service.access", "service.api.routes", "service.dashboard", "service.errors",
+                    "service.forwarding", "service.ingest", "service.problems", "service.schemas", "service.services",
+                    "service.settings", "service.storage"),
+    "service.api.routes": (_CORE, "service.api", "service.dashboard", "service.errors", "service.forwarding",
+                           "service.ingest", "service.jobs", "service.problems", "service.schemas",
+                           "service.services", "service.storage"),
+    "service.cli": ("service.api", "service.client", "service.errors", "service.forwarding", "service.gateway",
+                    "service.jobs", "service.schemas", "service.services", "service.settings", "service.storage"),
+}
 
 
 @dataclass(frozen=True)
@@ -132,70 +170,58 @@ def _under(module: str, prefix: str) -> bool:
     return module.startswith(prefix) if prefix.endswith(".") else module == prefix or module.startswith(prefix + ".")
 
 
-def forbidden(imports: Iterable[Import], rules=FORBIDDEN) -> list[str]:
-    """Every import that breaks one of ``rules``, as ``importer:line imports imported (why)``."""
-    return [
-        f"{imp.importer}:{imp.line} imports {imp.imported} ({why})"
-        for imp in imports
-        for low, high, why in rules
-        if _under(imp.importer, low) and _under(imp.imported, high) and not _under(imp.imported, low)
-    ]
+def unit_of(module: str, known: Mapping[str, Path], allowed: Mapping[str, object] = ALLOWED) -> str:
+    """The unit of ``module``: itself when :data:`ALLOWED` lists it, else its package (a
+    package is its own)."""
+    if module in allowed or known[module].name == "__init__.py":
+        return module
+    return module.rpartition(".")[0]
 
 
-def client_leaks(imports: Iterable[Import], client: str = "service.client") -> list[str]:
-    """Imports of the drifter-side client of service modules outside it (``service`` itself,
-    the package, counts: importing it runs its ``__init__``)."""
-    return [
-        f"{imp.importer}:{imp.line} imports {imp.imported}"
-        for imp in imports
-        if _under(imp.importer, client) and _under(imp.imported, "service") and not _under(imp.imported, client)
-    ]
+def unlisted(known: Mapping[str, Path], allowed: Mapping[str, object] = ALLOWED) -> list[str]:
+    """The units of ``known`` modules that ``allowed`` does not list, sorted."""
+    return sorted({u for m in known if (u := unit_of(m, known, allowed)) not in allowed})
+
+
+def not_allowed(
+    imports: Iterable[Import], known: Mapping[str, Path], allowed: Mapping[str, tuple[str, ...]] = ALLOWED
+) -> list[str]:
+    """Every import of a unit its importer's unit may not import, as ``importer:line imports
+    imported (importer's unit -> imported's unit is not allowed)``, sorted."""
+    out = []
+    for imp in imports:
+        a, b = unit_of(imp.importer, known, allowed), unit_of(imp.imported, known, allowed)
+        if a != b and b not in allowed.get(a, ()):
+            out.append(f"{imp.importer}:{imp.line} imports {imp.imported} ({a} -> {b} is not allowed)")
+    return sorted(out)
 
 
 def cycles(edges: Iterable[tuple[str, str]]) -> list[list[str]]:
     """The strongly connected components of more than one module (each a cycle), sorted
-    (Tarjan's algorithm, iterative)."""
-    graph: dict[str, set[str]] = {}
-    for a, b in edges:
-        graph.setdefault(a, set()).add(b)
-        graph.setdefault(b, set())
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    on_stack: set[str] = set()
-    found: list[list[str]] = []
-    for start in sorted(graph):
-        if start in index:
-            continue
-        work = [(start, iter(sorted(graph[start])))]
-        index[start] = low[start] = len(index)
-        stack.append(start)
-        on_stack.add(start)
-        while work:
-            node, children = work[-1]
-            child = next(children, None)
-            if child is None:
-                work.pop()
-                if work:
-                    low[work[-1][0]] = min(low[work[-1][0]], low[node])
-                if low[node] == index[node]:
-                    component = []
-                    while True:
-                        member = stack.pop()
-                        on_stack.discard(member)
-                        component.append(member)
-                        if member == node:
-                            break
-                    if len(component) > 1:
-                        found.append(sorted(component))
-            elif child not in index:
-                index[child] = low[child] = len(index)
-                stack.append(child)
-                on_stack.add(child)
-                work.append((child, iter(sorted(graph[child]))))
-            elif child in on_stack:
-                low[node] = min(low[node], index[child])
-    return sorted(found)
+    (``scipy.sparse.csgraph.connected_components``, as the chain's classes)."""
+    pairs = list(edges)
+    names = sorted({n for pair in pairs for n in pair})
+    if not names:
+        return []
+    index = {n: i for i, n in enumerate(names)}
+    rows = np.array([index[a] for a, _ in pairs], dtype=np.int64)
+    cols = np.array([index[b] for _, b in pairs], dtype=np.int64)
+    graph = sp.csr_matrix((np.ones(len(pairs)), (rows, cols)), shape=(len(names), len(names)))
+    _, labels = connected_components(graph, directed=True, connection="strong")
+    groups: dict[int, list[str]] = {}
+    for name, label in zip(names, labels, strict=True):
+        groups.setdefault(int(label), []).append(name)
+    return sorted(g for g in groups.values() if len(g) > 1)
+
+
+def long_modules(root: Path = ROOT, trees: Iterable[str] = CAPPED, limit: int = MAX_LINES) -> dict[str, int]:
+    """``path: lines`` of every module under ``trees`` with more than ``limit`` lines."""
+    return {
+        str(p.relative_to(root)): n
+        for tree in trees
+        for p in sorted((root / tree).rglob("*.py"))
+        if (n := len(p.read_text().splitlines())) > limit
+    }
 
 
 def import_cycles(imports: Iterable[Import], lazy_count_under: tuple[str, ...] = ("service",)) -> list[list[str]]:
@@ -218,17 +244,32 @@ def tree_imports() -> list[Import]:
     return imports
 
 
-def test_driftloc_never_imports_service_and_layers_import_downwards(tree_imports):
-    assert forbidden(tree_imports) == []
+@pytest.fixture(scope="module")
+def known() -> dict[str, Path]:
+    return module_names(ROOT)
+
+
+def test_every_package_is_listed(known):
+    assert unlisted(known) == []
+    units = {unit_of(m, known) for m in known}
+    assert not [u for u in ALLOWED if u not in units], "a listed unit that is not in the tree"
+
+
+def test_every_import_is_allowed(tree_imports, known):
+    assert not_allowed(tree_imports, known) == []
 
 
 def test_the_drifter_client_imports_nothing_of_the_server(tree_imports):
-    assert client_leaks(tree_imports) == []
     service_init = ast.parse((ROOT / "service" / "__init__.py").read_text())
     assert not [n for n in ast.walk(service_init) if isinstance(n, ast.Import | ast.ImportFrom)]
+    assert ALLOWED["service.client"] == ()
     assert {imp.imported for imp in tree_imports if imp.importer.startswith("service.client")} >= {
         "service.client.protocol"
     }  # the walk does see the client's own imports
+
+
+def test_no_module_is_over_the_line_cap():
+    assert long_modules() == {}
 
 
 def test_no_import_cycles(tree_imports):
@@ -250,23 +291,37 @@ def test_the_checks_find_each_kind_of_violation(tmp_path: Path):
     imports = _tree(tmp_path, {
         "driftloc/__init__.py": "",
         "driftloc/core.py": "def f():\n    from service.storage import tables\n",  # lazy: still a dependency
+        "driftloc/evaluation/__init__.py": "",
+        "driftloc/evaluation/runner.py": "from driftloc import core\n",
+        "driftloc/newpkg/__init__.py": "",  # not listed
         "service/__init__.py": "",
         "service/client/__init__.py": "",
         "service/client/drifter.py": "from service.client import protocol\nfrom service.errors import Problem\n",
         "service/client/protocol.py": "",
         "service/errors.py": "",
+        "service/newmodule.py": "from service import errors\n",  # a new top-level module: the bare package's rules
         "service/storage/__init__.py": "",
         "service/storage/tables.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from service.api import app\n",
+        "service/jobs/__init__.py": "",
+        "service/jobs/calibrate.py": "from driftloc.evaluation.runner import run\n",
         "service/api/__init__.py": "",
         "service/api/app.py": "from service.storage import tables\nfrom . import deps\n",
         "service/api/deps.py": "def f():\n    from service.api.app import x\n",
         "service/cli.py": "import service.api.app\n",
     })
-    assert forbidden(imports) == [
-        "driftloc.core:2 imports service.storage.tables (the science core knows nothing of the service)",
-        "service.storage.tables:3 imports service.api.app (a lower layer imports nothing of the layers above it)",
+    known = module_names(tmp_path)
+    allowed = {u: ALLOWED[u] for u in ("driftloc", "driftloc.evaluation", "service", "service.client",
+                                        "service.errors", "service.storage", "service.jobs", "service.api")}
+    assert unlisted(known, allowed) == ["driftloc.newpkg"]
+    assert not_allowed(imports, known, allowed) == [
+        "driftloc.core:2 imports service.storage.tables (driftloc -> service.storage is not allowed)",
+        "service.cli:1 imports service.api.app (service -> service.api is not allowed)",
+        "service.client.drifter:2 imports service.errors (service.client -> service.errors is not allowed)",
+        "service.jobs.calibrate:1 imports driftloc.evaluation.runner "
+        "(service.jobs -> driftloc.evaluation is not allowed)",
+        "service.newmodule:1 imports service.errors (service -> service.errors is not allowed)",
+        "service.storage.tables:3 imports service.api.app (service.storage -> service.api is not allowed)",
     ]
-    assert client_leaks(imports) == ["service.client.drifter:2 imports service.errors"]
     # app -> deps at import time, deps -> app inside a function: a cycle in service
     assert import_cycles(imports) == [["service.api.app", "service.api.deps"]]
     assert import_cycles(imports, lazy_count_under=()) == []
@@ -278,3 +333,9 @@ def test_cycles_are_the_strongly_connected_components():
     edges = [("a", "b"), ("b", "c"), ("c", "a"), ("c", "d"), ("d", "e"), ("e", "d"), ("f", "a")]
     assert cycles(edges) == [["a", "b", "c"], ["d", "e"]]
     assert cycles([("a", "b"), ("b", "c")]) == []
+    assert cycles([]) == []
+
+
+def test_the_line_cap_finds_a_long_module(tmp_path: Path):
+    _tree(tmp_path, {"bench/long.py": "x = 1\n" * 701, "service/ok.py": "x = 1\n" * 700})
+    assert long_modules(tmp_path, ("bench", "service")) == {"bench/long.py": 701}
