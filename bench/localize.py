@@ -71,7 +71,7 @@ import numpy as np
 from driftloc.analysis import Groups, analyze
 from driftloc.cellmap import Chain, build_chain
 from driftloc.fields import double_gyre
-from driftloc.hmm import CompassHMM, forward_backward, localize, start_distribution, viterbi
+from driftloc.hmm import CompassHMM, LocalizeOptions, forward_backward, localize, start_distribution, viterbi
 from driftloc.log import CompassLog
 from driftloc.roms import read_layer
 from driftloc.simulate import simulate_chain
@@ -80,6 +80,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "driftloc" / "data" / "WCOFS_subset.nc"
 #: calls of one case in a row before the next case's turn
 BLOCK = 10
+FUSED, CHECKPOINTED = LocalizeOptions(method="fused"), LocalizeOptions(method="checkpointed")
 
 
 def sample_model() -> tuple[Any, Groups, CompassHMM]:
@@ -186,8 +187,8 @@ def large_grid(spec: str, steps: int, calls: int, seed: int, old: Any | None) ->
     grid = chain.grid
     cases: dict[str, Callable[[CompassLog], Any]] = {
         "localize": lambda log: localize(hmm, log),
-        "fused": lambda log: localize(hmm, log, method="fused"),
-        "checkpointed": lambda log: localize(hmm, log, method="checkpointed"),
+        "fused": lambda log: localize(hmm, log, FUSED),
+        "checkpointed": lambda log: localize(hmm, log, CHECKPOINTED),
         "fb_fused": lambda log: forward_backward(hmm, log.observations, _start(grid, log), method="fused"),
         "fb_checkpointed": lambda log: forward_backward(
             hmm, log.observations, _start(grid, log), method="checkpointed"
@@ -200,7 +201,7 @@ def large_grid(spec: str, steps: int, calls: int, seed: int, old: Any | None) ->
     for fn in cases.values():  # compile / load the kernels, build the structures
         fn(logs[0])
     a, b = cases["fused"](logs[0]), cases["checkpointed"](logs[0])
-    assert np.array_equal(a.cells, b.cells) and np.array_equal(a.credible_cells, b.credible_cells)
+    assert np.array_equal(a.cells, b.cells) and np.array_equal(a.credible.n_cells, b.credible.n_cells)
     res = timed(cases, logs, calls, clock=time.process_time)  # the parallel kernels' threads too
     out: dict[str, Any] = {"cells": int(chain.n), "steps": steps, "calls": calls}
     for name, r in res.items():
@@ -241,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         return localize(hmm, log, groups=groups)
 
     def run_checkpointed(log: CompassLog) -> Any:
-        return localize(hmm, log, groups=groups, method="checkpointed")
+        return localize(hmm, log, CHECKPOINTED, groups=groups)
 
     def run_viterbi(log: CompassLog) -> Any:
         return viterbi(hmm, log.observations, _start(grid, log))
@@ -267,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     for log in logs[:10]:
         a, b = run_default(log), run_checkpointed(log)
         assert np.array_equal(a.cells, b.cells) and a.log_probability == b.log_probability
-        assert np.array_equal(a.credible_cells, b.credible_cells)
+        assert np.array_equal(a.credible.n_cells, b.credible.n_cells)
         assert np.allclose(a.posterior, b.posterior, rtol=1e-12, atol=0.0)
 
     results = timed(cases, logs, calls)

@@ -28,7 +28,7 @@ from driftloc.analysis import Groups, analyze, metastable_regions  # noqa: E402
 from driftloc.analysis.spectral import implied_timescales  # noqa: E402
 from driftloc.cellmap import Chain, build_chain  # noqa: E402
 from driftloc.fields import regular_layer  # noqa: E402
-from driftloc.hmm import localize  # noqa: E402
+from driftloc.hmm import LocalizeOptions, localize  # noqa: E402
 from driftloc.log import CompassLog  # noqa: E402
 from driftloc.plot import plot_regions  # noqa: E402
 from driftloc.roms import read_layer  # noqa: E402
@@ -75,7 +75,7 @@ def log_likelihood(chain: Chain, compass: str) -> float:
         start={"lon": float(chain.grid.lon[c]), "lat": float(chain.grid.lat[c])},
         compass=compass,
     )
-    return localize(chain, log, end="ignore").log_likelihood
+    return localize(chain, log, LocalizeOptions(end="ignore")).log_likelihood
 
 
 def forecast_time_figure(path: Path) -> None:

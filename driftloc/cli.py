@@ -142,27 +142,28 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def cmd_localize(args: argparse.Namespace) -> int:
-    from driftloc.hmm import Emission, localize
+    from driftloc.hmm import CompassHMM, Emission, LocalizeOptions, localize
     from driftloc.log import load_log
     from driftloc.model import load_model
 
+    try:
+        options = LocalizeOptions(
+            start=args.start,
+            start_radius_km=args.radius_km,
+            end=args.end,
+            strict=args.strict,
+            compass_sigma_deg=args.compass_sigma_deg,
+            region_cells=True,
+            validity=args.validity,
+        )
+    except ValueError as exc:
+        _eprint(f"driftloc localize: error: {exc}")
+        return 2
     model = load_model(args.model)
     log = load_log(args.log)
     q = args.q if args.q is not None else (model.meta.compass_q if model.meta.compass_q is not None else 0.8)
-    emission = Emission(kind=args.emission, q=q)
-    track = localize(
-        model.chain,
-        log,
-        emission=emission,
-        start=args.start,
-        radius_km=args.radius_km,
-        end=args.end,
-        groups=model.groups,
-        strict=args.strict,
-        compass_sigma_deg=args.compass_sigma_deg,
-        region_cells=True,
-        validity=args.validity,
-    )
+    hmm = CompassHMM(model.chain, Emission(kind=args.emission, q=q))
+    track = localize(hmm, log, options, groups=model.groups)
     for warning in track.warnings:  # the validity warning is one of them
         _eprint(f"warning: {warning}")
     if args.out and _is_netcdf(args.out):
@@ -172,7 +173,9 @@ def cmd_localize(args: argparse.Namespace) -> int:
             track,
             args.out,
             end_fix=log.end is not None,
-            metadata=TrajectoryMetadata.from_model(model.meta, declination_deg=track.declination_deg),
+            metadata=TrajectoryMetadata.from_model(
+                model.meta, declination_deg=None if track.declination is None else track.declination.deg
+            ),
         )
         _eprint(f"track of {track.n_points} points written to {args.out} (CF-1.10 trajectory NetCDF)")
     else:
@@ -184,11 +187,12 @@ def cmd_localize(args: argparse.Namespace) -> int:
         else:
             print(text)
     last = -1
-    left = "" if track.left_domain_at is None else f", left the domain at {track.left_domain_at}"
+    left_at = None if track.outside is None else track.outside.left_at
+    left = "" if left_at is None else f", left the domain at {left_at}"
     _eprint(
         f"log {log.log_id}: {log.n_steps} readings -> end at {track.lat[last]:.4f} N {track.lon[last]:.4f} E "
-        f"(cell {int(track.cells[last])}, region {track.final_region}, posterior {track.posterior[last]:.2f}, "
-        f"90% region {track.credible_area_km2[last]:.0f} km2{left})"
+        f"(cell {int(track.cells[last])}, region {None if track.regions is None else track.regions.final}, posterior {track.posterior[last]:.2f}, "
+        f"90% region {track.credible.area_km2[last]:.0f} km2{left})"
     )
     return 0
 

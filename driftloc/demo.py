@@ -31,7 +31,7 @@ from driftloc.evaluation.methods import dead_reckoning, end_corrected, particle_
 from driftloc.evaluation.metrics import TrackErrors, track_errors
 from driftloc.evaluation.truth.headings import HeadingCompass, HeadingNoise
 from driftloc.flow import GridField
-from driftloc.hmm import Track, localize
+from driftloc.hmm import CompassHMM, Track, localize
 from driftloc.log import CompassLog
 from driftloc.model import Model
 from driftloc.plot import plot_regions
@@ -131,11 +131,10 @@ def run_demo(
     _say("3/4 localizing every drifter: HMM, HMM + surfacing fix, dead reckoning (and corrected to the fix), particle filter")
     errors: dict[str, list[Any]] = {m: [] for m in DEMO_METHODS}
     first: dict[str, Any] = {}
+    hmm = CompassHMM(model.chain)  # its structures built once for all the drifters
     for k, (truth, log) in enumerate(sims):
-        track = localize(
-            model.chain, log.model_copy(update={"end": None}), groups=model.groups, metastable=model.metastable
-        )
-        track_end = localize(model.chain, log, groups=model.groups)  # end="fix": the track ends at the fix
+        track = localize(hmm, log.model_copy(update={"end": None}), groups=model.groups, metastable=model.metastable)
+        track_end = localize(hmm, log, groups=model.groups)  # end mode "fix": the track ends at the fix
         dr = dead_reckoning(model_field, log, dt=model.chain.dt)
         est = {
             "hmm": track,
@@ -179,25 +178,23 @@ def run_demo(
         }
         for m, es in errors.items()
     }
+    regions = track.regions
+    left_at = None if track.outside is None else track.outside.left_at
     result = {
         "model": str(model.path),
         "attractors": [a["cells"] for a in summary["attractors"]],
         "transient_groups": [t["label"] for t in summary["transient_groups"]],
         "steps": steps,
         "drifters": drifters,
-        "final_region": track.final_region,
-        "absorption": dict(
-            zip(
-                track.attractor_labels or (),
-                [round(float(p), 3) for p in (track.absorption if track.absorption is not None else [])],
-                strict=True,
-            )
-        ),
-        "credible_area_km2_last": round(float(track.credible_area_km2[-1]), 1),
+        "final_region": None if regions is None else regions.final,
+        "absorption": {}
+        if regions is None or regions.absorption is None
+        else {a: round(float(p), 3) for a, p in zip(regions.attractors, regions.absorption, strict=True)},
+        "credible_area_km2_last": round(float(track.credible.area_km2[-1]), 1),
         "metastable": _metastable_at(model, track),
         "outside": {
-            "left_domain_at": iso(track.left_domain_at) if track.left_domain_at is not None else None,
-            "outside_probability": round(float(track.outside_probability), 4),
+            "left_domain_at": None if left_at is None else iso(left_at),
+            "outside_probability": round(0.0 if track.outside is None else track.outside.probability, 4),
         },
         "errors_km": {m: row(es[0]) for m, es in errors.items()},
         "median_errors_km": medians,

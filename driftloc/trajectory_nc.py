@@ -200,7 +200,7 @@ def region_codes(tracks: Sequence[Track]) -> tuple[tuple[str, ...], list[NDArray
     """The region labels found in ``tracks`` (attractors, then domains, then boundaries, by
     attractor number) and each track's ``(n_points,)`` int16 codes into them
     (:data:`REGION_FILL` for a track without labels)."""
-    labels = sorted({r for t in tracks if t.regions is not None for r in t.regions}, key=_region_order)
+    labels = sorted({r for t in tracks for r in _labels(t) or ()}, key=_region_order)
     if len(labels) > np.iinfo(np.int16).max:
         raise ValueError(f"{len(labels)} distinct regions do not fit a 16-bit flag")
     bad = [r for r in labels if not r or any(c.isspace() for c in r)]
@@ -209,8 +209,8 @@ def region_codes(tracks: Sequence[Track]) -> tuple[tuple[str, ...], list[NDArray
     index = {r: i for i, r in enumerate(labels)}
     codes = [
         np.full(t.n_points, REGION_FILL, dtype=np.int16)
-        if t.regions is None
-        else np.fromiter((index[r] for r in t.regions), dtype=np.int16, count=t.n_points)
+        if (per_point := _labels(t)) is None
+        else np.fromiter((index[r] for r in per_point), dtype=np.int16, count=t.n_points)
         for t in tracks
     ]
     return tuple(labels), codes
@@ -238,11 +238,13 @@ def _check(tracks: Track | Sequence[Track], end_fix: bool | Sequence[bool]) -> t
         n = t.n_points
         if n < 1:
             raise ValueError(f"track {t.log_id!r} has no points")
-        for name in ("times", "lon", "lat", "posterior", "credible_area_km2"):
-            if np.shape(getattr(t, name)) != (n,):
-                raise ValueError(f"track {t.log_id!r}: {name} has shape {np.shape(getattr(t, name))}, expected ({n},)")
-        if t.regions is not None and len(t.regions) != n:
-            raise ValueError(f"track {t.log_id!r}: {len(t.regions)} region labels for {n} points")
+        columns = {"times": t.times, "lon": t.lon, "lat": t.lat, "posterior": t.posterior}
+        for name, values in (columns | {"credible_area_km2": t.credible.area_km2}).items():
+            if np.shape(values) != (n,):
+                raise ValueError(f"track {t.log_id!r}: {name} has shape {np.shape(values)}, expected ({n},)")
+        per_point = _labels(t)
+        if per_point is not None and len(per_point) != n:
+            raise ValueError(f"track {t.log_id!r}: {len(per_point)} region labels for {n} points")
         if not (np.all(np.isfinite(t.lat)) and np.all(np.isfinite(t.lon))):
             raise ValueError(f"track {t.log_id!r} has a non-finite position")
         times = np.asarray(t.times, dtype="datetime64[s]")
@@ -253,10 +255,15 @@ def _check(tracks: Track | Sequence[Track], end_fix: bool | Sequence[bool]) -> t
         if t.log_id in seen:
             raise ValueError(f"log {t.log_id!r} appears twice; a trajectory id must be unique")
         seen.add(t.log_id)
-    levels = {float(t.credible_level) for t in items}
+    levels = {float(t.credible.level) for t in items}
     if len(levels) != 1:
         raise ValueError(f"tracks have different credible levels {sorted(levels)}; write them to separate files")
     return items, fixes
+
+
+def _labels(track: Track) -> tuple[str, ...] | None:
+    """The per-point region labels of a track, ``None`` when it has none."""
+    return None if track.regions is None else track.regions.labels
 
 
 def _iso(seconds: float) -> str:
@@ -289,13 +296,13 @@ def track_provenance(tracks: Sequence[Track]) -> dict[str, str]:
         f"{t.log_id}: "
         + (
             "none (true north)"
-            if t.declination_deg is None
-            else f"{t.declination_deg:g} degrees east ({t.wmm_model or 'model unknown'})"
+            if t.declination is None
+            else f"{t.declination.deg:g} degrees east ({t.declination.model or 'model unknown'})"
         )
         for t in tracks
     ]
     attrs = {"track_warnings": "\n".join(warnings) or "none", "magnetic_declination_per_track": "\n".join(per_track)}
-    models = sorted({t.wmm_model for t in tracks if t.wmm_model})
+    models = sorted({t.declination.model for t in tracks if t.declination is not None and t.declination.model})
     if models:
         attrs["magnetic_model"] = ", ".join(models)
     return attrs
@@ -316,7 +323,7 @@ def _global_attributes(
         if meta.drifter_id
         else ("log " + ", ".join(ids[:3]) + (" ..." if len(ids) > 3 else ""))
     )
-    level = f"{float(tracks[0].credible_level):g}"
+    level = f"{float(tracks[0].credible.level):g}"
     steps = {float(s) for t in tracks for s in np.diff(np.asarray(t.times, dtype="datetime64[s]").astype(np.int64))}
     digest = hashlib.sha256("\n".join([meta.model_id or "", *ids]).encode()).hexdigest()[:16]
     attrs: dict[str, Any] = {
@@ -402,7 +409,7 @@ def _fill(ds: netCDF4.Dataset, tracks: Sequence[Track], end_fix: Sequence[bool],
     )
     lat = np.concatenate([np.asarray(t.lat, dtype=np.float64) for t in tracks])
     lon = np.concatenate([np.asarray(t.lon, dtype=np.float64) for t in tracks])
-    area = np.concatenate([np.asarray(t.credible_area_km2, dtype=np.float64) for t in tracks])
+    area = np.concatenate([np.asarray(t.credible.area_km2, dtype=np.float64) for t in tracks])
     labels, codes = region_codes(tracks)
     ds.setncatts(_global_attributes(tracks, time_s, lat, lon, meta))
 
@@ -498,7 +505,7 @@ def _fill(ds: netCDF4.Dataset, tracks: Sequence[Track], end_fix: Sequence[bool],
         units="1",
         coverage_content_type="coordinate",
     )
-    level = float(tracks[0].credible_level)
+    level = float(tracks[0].credible.level)
     _variable(
         ds,
         "posterior",

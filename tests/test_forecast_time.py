@@ -4,6 +4,7 @@ schedule by time, validity of a log against the time a chain covers, old models.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
@@ -15,13 +16,15 @@ from driftloc.cellmap import build_chain, grid_from_layer
 from driftloc.errors import LogError, RomsError
 from driftloc.fields import regular_layer
 from driftloc.flow import GridField, advect
-from driftloc.hmm import localize
+from driftloc.hmm import LocalizeOptions, localize
 from driftloc.log import CompassLog
 from driftloc.model import load_model, make_model, save_model, sha256_file
 
 T0 = np.datetime64("2024-01-01T00:00:00", "s")
 HOUR = 3600.0
 DAY = 86400.0
+
+IGNORE_END = LocalizeOptions(end="ignore")
 
 
 def east_then_west(hours: int = 48, cells_per_12h: float = 2.0, ny: int = 7, nx: int = 61):
@@ -56,11 +59,11 @@ def test_time_varying_model_prefers_the_log_that_follows_the_flow_in_time(ew_cha
     assert len(ew_chain.P) == 4
     np.testing.assert_array_equal(ew_chain.times, T0 + np.arange(4) * np.timedelta64(43200, "s"))
     start = datetime(2024, 1, 1, tzinfo=UTC)
-    ll = {c: localize(ew_chain, _log(ew_chain, c, start), end="ignore").log_likelihood for c in ("E E W W", "E E E E")}
+    ll = {c: localize(ew_chain, _log(ew_chain, c, start), IGNORE_END).log_likelihood for c in ("E E W W", "E E E E")}
     assert ll["E E W W"] > ll["E E E E"] + 5.0
     # a log starting at noon uses the second step first: one more step east, then west
     noon = start + timedelta(hours=12)
-    ll = {c: localize(ew_chain, _log(ew_chain, c, noon), end="ignore").log_likelihood for c in ("E W W", "E E E")}
+    ll = {c: localize(ew_chain, _log(ew_chain, c, noon), IGNORE_END).log_likelihood for c in ("E W W", "E E E")}
     assert ll["E W W"] > ll["E E E"] + 5.0
 
 
@@ -200,15 +203,15 @@ def test_model_keeps_forecast_time_and_old_models_load(ew_chain, tmp_path):
 
 def test_localize_holds_or_refuses_a_log_past_the_model_and_checks_its_depth(ew_chain):
     start = datetime(2024, 1, 1, tzinfo=UTC)
-    inside = localize(ew_chain, _log(ew_chain, "E E W W", start), end="ignore")
+    inside = localize(ew_chain, _log(ew_chain, "E E W W", start), IGNORE_END)
     assert inside.validity is not None and inside.validity.inside
     # six 12 h steps on a model that covers two days: the last matrix is held, and the track says so
-    late = localize(ew_chain, _log(ew_chain, "E E W W W W", start), end="ignore")
+    late = localize(ew_chain, _log(ew_chain, "E E W W W W", start), IGNORE_END)
     assert late.validity is not None and late.validity.held_from == "2024-01-03T00:00:00Z"
     props = late.to_geojson()["properties"]["validity"]
     assert props["held_from"] == "2024-01-03T00:00:00Z" and "past the model's end" in props["warning"]
     with pytest.raises(LogError, match=r"log 'tv' runs until 2024-01-04T00:00:00Z, past the model's end"):
-        localize(ew_chain, _log(ew_chain, "E E W W W W", start), end="ignore", validity="refuse")
+        localize(ew_chain, _log(ew_chain, "E E W W W W", start), replace(IGNORE_END, validity="refuse"))
     deep = _log(ew_chain, "E E W W", start).model_copy(update={"depth_m": 10.0})
     with pytest.raises(LogError, match="drifted at 10 m but the model is of the 0 m layer"):
         localize(ew_chain, deep)

@@ -20,7 +20,8 @@ import xarray as xr
 
 import driftloc
 from driftloc.cli import main
-from driftloc.hmm import Track, localize
+from driftloc.declination import Declination
+from driftloc.hmm import Credible, Regions, Track, localize
 from driftloc.log import parse_log
 from driftloc.model import Model
 from driftloc.trajectory_nc import (
@@ -68,7 +69,8 @@ def tracks(wcofs_model: Model) -> tuple[tuple[Track, Track], tuple[bool, bool]]:
 
 def _with_regions(track: Track, log_id: str, labels: tuple[str, ...]) -> Track:
     """``track`` as another log ten days later whose points cycle through region ``labels``."""
-    regions = tuple(labels[i % len(labels)] for i in range(track.n_points))
+    per_point = tuple(labels[i % len(labels)] for i in range(track.n_points))
+    regions = Regions(final=per_point[-1], attractors=(), labels=per_point)
     return replace(track, log_id=log_id, times=track.times + np.timedelta64(10, "D"), regions=regions)
 
 
@@ -123,17 +125,17 @@ def test_round_trip_two_logs_as_contiguous_ragged_array(tmp_path: Path, tracks, 
             np.testing.assert_array_equal(ds["lon"][part], track.lon)
             np.testing.assert_array_equal(ds["cell"][part], track.cells)
             np.testing.assert_array_equal(ds["posterior"][part], track.posterior)
-            np.testing.assert_array_equal(ds["credible_area"][part], track.credible_area_km2)
+            np.testing.assert_array_equal(ds["credible_area"][part], track.credible.area_km2)
             # the radius of the disc with the credible region's area
-            np.testing.assert_allclose(math.pi * ds["credible_radius"][part] ** 2, track.credible_area_km2, rtol=1e-12)
-            assert [labels[int(c)] for c in ds["region"][part]] == list(track.regions)
+            np.testing.assert_allclose(math.pi * ds["credible_radius"][part] ** 2, track.credible.area_km2, rtol=1e-12)
+            assert [labels[int(c)] for c in ds["region"][part]] == list(track.regions.labels)
             qc = ds["position_qc"][part].tolist()
             assert qc[0] == QC_FIXED and set(qc[1:-1]) == {QC_ESTIMATED}
             assert qc[-1] == (QC_FIXED if end_fix else QC_ESTIMATED)
             np.testing.assert_array_equal(ds["depth"][part], np.zeros(n))
         assert ds["position_qc"].flag_meanings == "fixed estimated"
         assert ds["position_qc"].flag_values.tolist() == [QC_FIXED, QC_ESTIMATED]
-        assert ds["credible_radius"].credible_level == a.credible_level
+        assert ds["credible_radius"].credible_level == a.credible.level
         # provenance
         meta = wcofs_model.meta
         assert (ds.model_id, ds.model_name, ds.roms_source) == (meta.model_id, meta.name, meta.source)
@@ -180,7 +182,7 @@ def test_xarray_decodes_times_positions_and_region_flags(tracks, wcofs_model: Mo
         np.testing.assert_array_equal(ds["time"].values, np.concatenate([a.times, b.times]).astype("datetime64[ns]"))
         meanings = ds["region"].attrs["flag_meanings"].split()
         words = [meanings[int(c)] for c in ds["region"].values[: a.n_points]]
-        assert words == [region_flag_meaning(r) for r in a.regions]
+        assert words == [region_flag_meaning(r) for r in a.regions.labels]
 
 
 def _failed(section: dict[str, Any], priority: str) -> list[tuple[str, list[str]]]:
@@ -209,7 +211,7 @@ def compliance_reports(tracks, wcofs_model: Model, tmp_path_factory: pytest.Temp
     (a, b), fixes = tracks
     b = _with_regions(b, b.log_id, ("B(1,2)", "B_2", "B(1)", "B_1"))
     two = write_trajectory_netcdf([a, b], tmp / "two.nc", end_fix=fixes, metadata=_metadata(wcofs_model))
-    bare = replace(a, regions=None, final_region=None)
+    bare = replace(a, regions=None)
     one = write_trajectory_netcdf(bare, tmp / "one.nc", end_fix=False, metadata=TrajectoryMetadata())
     with netCDF4.Dataset(one) as ds:
         assert "region" not in ds.variables and "depth" not in ds.variables
@@ -310,12 +312,10 @@ def test_region_flag_meanings_are_cf_words_in_attractor_order() -> None:
         lon=np.zeros(4),
         lat=np.zeros(4),
         posterior=np.ones(4),
-        credible_area_km2=np.ones(4),
-        credible_cells=np.ones(4, dtype=np.int64),
-        credible_level=0.9,
         log_probability=0.0,
         log_likelihood=0.0,
-        regions=("B(1,2)", "B_10", "B(1)", "B_2"),
+        credible=Credible(level=0.9, area_km2=np.ones(4), n_cells=np.ones(4, dtype=np.int64)),
+        regions=Regions(final="B_2", attractors=(), labels=("B(1,2)", "B_10", "B(1)", "B_2")),
     )
     labels, codes = region_codes([t])
     assert labels == ("B_2", "B_10", "B(1)", "B(1,2)")
@@ -332,7 +332,7 @@ def test_bad_input_is_named(tracks) -> None:
     with pytest.raises(ValueError, match="end_fix has 1 entries for 2 tracks"):
         trajectory_netcdf([a, b], end_fix=[True])
     with pytest.raises(ValueError, match="different credible levels"):
-        trajectory_netcdf([a, replace(b, credible_level=0.5)], end_fix=False)
+        trajectory_netcdf([a, replace(b, credible=replace(b.credible, level=0.5))], end_fix=False)
     with pytest.raises(ValueError, match="strictly increasing"):
         trajectory_netcdf(replace(a, times=a.times[::-1].copy()), end_fix=False)
 
@@ -340,7 +340,7 @@ def test_bad_input_is_named(tracks) -> None:
 def test_each_tracks_warnings_and_declination_are_global_attributes(tracks, tmp_path: Path) -> None:
     (a, b), fixes = tracks
     warned = replace(a, warnings=("the end fix is 12.3 km from anything reachable", "start moved to water"))
-    turned = replace(b, warnings=(), declination_deg=15.25, wmm_model="WMM-2025")
+    turned = replace(b, warnings=(), declination=Declination(deg=15.25, model="WMM-2025"))
     path = write_trajectory_netcdf([warned, turned], tmp_path / "t.nc", end_fix=fixes)
     with netCDF4.Dataset(path) as ds:
         assert ds.track_warnings.split("\n") == [
@@ -352,7 +352,7 @@ def test_each_tracks_warnings_and_declination_are_global_attributes(tracks, tmp_
             "dive-0018: 15.25 degrees east (WMM-2025)",
         ]
         assert ds.magnetic_model == "WMM-2025"
-    plain = [replace(t, warnings=(), declination_deg=None, wmm_model=None) for t in (a, b)]
+    plain = [replace(t, warnings=(), declination=None) for t in (a, b)]
     with netCDF4.Dataset("m", memory=trajectory_netcdf(plain, end_fix=fixes)) as ds:
         assert ds.track_warnings == "none" and "magnetic_model" not in ds.ncattrs()
 

@@ -217,11 +217,11 @@ def final_miss_km(chain: Chain, log: CompassLog, q: float) -> float:
     fix (NaN when the log is impossible)."""
     from driftloc.errors import ImpossibleLogError
     from driftloc.geo import haversine_m
-    from driftloc.hmm import Emission, localize
+    from driftloc.hmm import CompassHMM, Emission, LocalizeOptions, localize
 
     assert log.end is not None
     try:
-        tr = localize(chain, log, emission=Emission(q=q), end="ignore")
+        tr = localize(CompassHMM(chain, Emission(q=q)), log, LocalizeOptions(end="ignore"))
     except ImpossibleLogError:
         return float("nan")
     return float(haversine_m(tr.lon[-1], tr.lat[-1], log.end.lon, log.end.lat)) / 1000.0

@@ -34,7 +34,11 @@ Where each part lives
 ``headings``                  a log's own emission table: heading logs (degrees), magnetic north,
                               readings spanning k model steps
 ``surfacing``                 the end fix as the track's end, the warnings, strict mode
-``localization``              :func:`localize`, :class:`Track` and its GeoJSON
+``options``                   :class:`LocalizeOptions`: how :func:`localize` runs, checked once
+``localization``              :func:`localize` and its steps: :func:`fix_weights`, :func:`decode`
+                              (one chain), :func:`summarise`
+``track``                     :class:`Track` (its parts :class:`Credible`, :class:`Regions`,
+                              :class:`Outside`, :class:`EndFix`) and its GeoJSON
 ``inputs``, ``results``       argument checks and errors; :class:`ViterbiResult`, :class:`Posterior`
 ``kernels/``                  the numba kernels (Viterbi, forward-backward, credible summaries)
 ============================  ===================================================================
@@ -65,7 +69,8 @@ from driftloc.hmm.fixes import (
     start_distribution,
 )
 from driftloc.hmm.headings import DEFAULT_COMPASS_SIGMA_DEG, HeadingEmission, log_inputs
-from driftloc.hmm.localization import EndMode, Track, localize
+from driftloc.hmm.localization import Decoded, Fixes, decode, fix_weights, localize, summarise
+from driftloc.hmm.options import EndMode, LocalizeOptions
 from driftloc.hmm.packing import CELL_MASK, MAX_CELLS, SYM_SHIFT, pack
 from driftloc.hmm.posterior import FUSED_MAX_ENTRIES, Method
 from driftloc.hmm.results import Posterior, ViterbiResult
@@ -80,6 +85,7 @@ from driftloc.hmm.structures import (
     build_predecessors,
 )
 from driftloc.hmm.surfacing import END_P_THRESHOLD
+from driftloc.hmm.track import Credible, EndFix, Outside, Regions, Track
 from driftloc.hmm.workspace import WORKSPACE_MAX_BYTES
 
 __all__ = [
@@ -98,14 +104,21 @@ __all__ = [
     "WEIGHT_TABLE_MAX_BYTES",
     "WORKSPACE_MAX_BYTES",
     "CompassHMM",
+    "Credible",
+    "Decoded",
     "Emission",
     "EmissionKind",
+    "EndFix",
     "EndMode",
+    "Fixes",
     "HeadingEmission",
     "Links",
+    "LocalizeOptions",
     "Method",
     "Posterior",
+    "Outside",
     "Predecessors",
+    "Regions",
     "StartMode",
     "Successors",
     "Track",
@@ -116,7 +129,9 @@ __all__ = [
     "check_interval",
     "credible_region",
     "credible_summary",
+    "decode",
     "end_log_weights",
+    "fix_weights",
     "forward_backward",
     "localize",
     "log_inputs",
@@ -124,5 +139,6 @@ __all__ = [
     "path_log_probability",
     "record_for_time",
     "start_distribution",
+    "summarise",
     "viterbi",
 ]

@@ -47,6 +47,7 @@ from driftloc.hmm.structures import CompassHMM, FusedPlan
 from driftloc.hmm.workspace import workspace
 
 Method = Literal["auto", "fused", "checkpointed"]
+POSTERIOR_METHODS: tuple[str, ...] = ("auto", "fused", "checkpointed")
 
 #: the fused passes keep all T + 1 forward vectors and (for the Viterbi) score rows, 8 bytes
 #: each per cell and step, and a list of the cells the Viterbi reached (4 bytes each at most):
@@ -59,7 +60,7 @@ def use_fused(method: Method | str, n: int, T: int) -> bool:
     readings: ``"auto"`` does up to :data:`FUSED_MAX_ENTRIES` entries ``(T + 1) n``."""
     if method == "auto":
         return (T + 1) * n <= FUSED_MAX_ENTRIES
-    if method in ("fused", "checkpointed"):
+    if method in POSTERIOR_METHODS:
         return method == "fused"
     raise ValueError(f"unknown method {method!r}; choose auto, fused or checkpointed")
 

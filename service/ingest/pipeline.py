@@ -33,6 +33,7 @@ abandon (:data:`~service.ingest.leases.ABANDONED`) may be taken over at once
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import threading
 import time
@@ -50,7 +51,7 @@ from sqlalchemy.orm.attributes import set_committed_value
 
 from driftloc.analysis import RegionAt
 from driftloc.errors import ImpossibleLogError, LogError
-from driftloc.hmm import Track, localize
+from driftloc.hmm import LocalizeOptions, Track, localize
 from driftloc.log import CompassLog
 from service.access import UPLOAD_ROLES, Principal, authorize, missing_key
 from service.errors import (
@@ -95,15 +96,20 @@ class IngestOptions:
     #: ingest threads waiting for a slot still do their database work in parallel
     localize_slots: threading.Semaphore | None = field(default=None, compare=False)
     max_future_s: float | None = 3600.0  #: how far in the future a log may end (clock skew)
-    #: refuse (422) a log whose track would carry warnings (``localize(strict=True)``)
+    #: refuse (422) a log whose track would carry warnings (``LocalizeOptions(strict=True)``)
     strict_fixes: bool = False
     #: processing attempts of a log before it is stored ``failed`` (a log crashing its process)
     max_attempts: int = 3
     #: most cells x steps of one localization (its memory and time grow with both; ``None``: no bound)
     max_work: int | None = 100_000_000
     #: a log outside the time its model covers: "hold" the nearest matrix (the track says so) or
-    #: "refuse" it (:func:`driftloc.hmm.localize`'s ``validity``)
+    #: "refuse" it (:class:`driftloc.hmm.LocalizeOptions`' ``validity``)
     validity: str = "hold"
+
+    @functools.cached_property
+    def localize_options(self) -> LocalizeOptions:
+        """The :class:`LocalizeOptions` of the uploads' localizations (checked once, then kept)."""
+        return LocalizeOptions(strict=self.strict_fixes, validity=self.validity)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -504,10 +510,9 @@ def _localize(loaded: LoadedModel, compass_log: CompassLog, options: IngestOptio
             track = localize(
                 loaded.hmm,
                 compass_log,
+                options.localize_options,
                 groups=loaded.model.groups,
                 metastable=loaded.model.metastable,
-                strict=options.strict_fixes,
-                validity=options.validity,
             )
     except ImpossibleLogError as exc:
         raise LogRejected(str(exc), step=exc.step) from exc
@@ -588,15 +593,21 @@ def _metastable_columns(at: RegionAt | None) -> dict[str, object]:
     }
 
 
+def _declination_columns(track: Track) -> dict[str, object]:
+    """The declination applied to the log's readings and its World Magnetic Model release."""
+    dec = track.declination
+    return {"declination_deg": None if dec is None else dec.deg, "wmm_model": None if dec is None else dec.model}
+
+
 def edge_and_validity_columns(track: Track) -> dict[str, object]:
     """The open-edge and validity columns of a processed log (revision 0010): when the track's
     most likely path left the domain and the probability of being outside at the end; from when
     the model's last matrix was held (a log past its model's time) and until when its first one
     (a log starting before it). ``None`` where the track stays inside / the log lies inside."""
-    validity = track.validity
+    validity, outside = track.validity, track.outside
     return {
-        "left_domain_at": None if track.left_domain_at is None else utc(track.left_domain_at),
-        "outside_probability": float(track.outside_probability),
+        "left_domain_at": None if outside is None or outside.left_at is None else utc(outside.left_at),
+        "outside_probability": 0.0 if outside is None else float(outside.probability),
         "held_from": None if validity is None else parse_utc(validity.held_from),
         "held_until": None if validity is None else parse_utc(validity.held_until),
     }
@@ -612,14 +623,15 @@ def _store_track(
 ) -> LogOut:
     last = PointOut(**point_at(track, -1))
     groups = loaded.model.groups
+    regions = track.regions
     absorption = (
-        dict(zip(track.attractor_labels or (), np.asarray(track.absorption).ravel().tolist(), strict=True))
-        if track.absorption is not None
+        dict(zip(regions.attractors, np.asarray(regions.absorption).ravel().tolist(), strict=True))
+        if regions is not None and regions.absorption is not None
         else {}
     )
     outside = last.cell < 0  # the track left the domain through an open edge
     region = RegionOut(
-        label=track.final_region or ("outside" if outside else groups.label_of(last.cell)),
+        label=regions.final if regions is not None else "outside" if outside else groups.label_of(last.cell),
         kind="outside" if outside else groups.kind_of(last.cell),
         cell=last.cell,
         absorption=absorption,
@@ -627,7 +639,7 @@ def _store_track(
     )
     outcome = _outcome(
         status=LogStatus.done, model_id=record.id, problem=None, log_probability=float(track.log_probability),
-        warnings=list(track.warnings), declination_deg=track.declination_deg, wmm_model=track.wmm_model,
+        warnings=list(track.warnings), **_declination_columns(track),
         **edge_and_validity_columns(track),
     )  # fmt: skip
     position = {

@@ -41,10 +41,11 @@ def utc(t: np.datetime64) -> datetime:
 def point_at(track: Track | Points, index: int) -> dict[str, Any]:
     """Point ``index`` of a localized or a stored track as the fields of
     :class:`service.schemas.PointOut`."""
+    area = track.credible.area_km2 if isinstance(track, Track) else track.credible_area_km2
     return {
         "time": utc(track.times[index]), "lat": float(track.lat[index]), "lon": float(track.lon[index]),
         "cell": int(track.cells[index]), "posterior": float(track.posterior[index]),
-        "credible_area_km2": float(track.credible_area_km2[index]),
+        "credible_area_km2": float(area[index]),
     }
 
 
@@ -53,7 +54,7 @@ def track_values(track: Track) -> dict[str, Any]:
     micros = (track.times.astype("datetime64[us]") - _EPOCH).astype("<i8")
     columns = {
         "times": micros, "lat": track.lat, "lon": track.lon, "cells": track.cells,
-        "posterior": track.posterior, "credible_area_km2": track.credible_area_km2,
+        "posterior": track.posterior, "credible_area_km2": track.credible.area_km2,
     }
     return {
         "n_points": int(track.n_points),

@@ -17,8 +17,9 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from driftloc.declination import Declination
 from driftloc.errors import ModelError
-from driftloc.hmm import Track
+from driftloc.hmm import Credible, Regions, Track
 from driftloc.model import read_meta
 from driftloc.trajectory_nc import TrajectoryMetadata, trajectory_netcdf
 from service.errors import NotFound
@@ -77,6 +78,13 @@ def _metadata(session: Session, drifter_id: str, model_ids: Sequence[str | None]
     )
 
 
+def _regions(region: Region) -> Regions:
+    """The stored flow regions of a log: the last point's label and the attractor probabilities."""
+    labels = tuple(region.absorption)
+    absorption = np.array([region.absorption[k] for k in labels], dtype=np.float64) if labels else None
+    return Regions(final=region.label, attractors=labels, absorption=absorption)
+
+
 def stored_tracks(
     session: Session, drifter_id: str, points: Points
 ) -> tuple[list[Track], list[bool], TrajectoryMetadata]:
@@ -96,7 +104,6 @@ def stored_tracks(
     for log_id, idx in parts:
         row = rows[log_id]
         region = regions.get(row.id)
-        labels = tuple(region.absorption) if region is not None else None
         tracks.append(
             Track(
                 log_id=log_id,
@@ -105,24 +112,23 @@ def stored_tracks(
                 lon=points.lon[idx],
                 lat=points.lat[idx],
                 posterior=points.posterior[idx],
-                credible_area_km2=points.credible_area_km2[idx],
-                credible_cells=np.full(idx.size, -1, dtype=np.int64),  # not stored
-                credible_level=CREDIBLE_LEVEL,
                 log_probability=float(row.log_probability) if row.log_probability is not None else float("nan"),
                 log_likelihood=float("nan"),  # not stored
-                final_region=region.label if region is not None else None,
-                absorption=np.array([region.absorption[k] for k in labels], dtype=np.float64)
-                if region and labels
-                else None,
-                attractor_labels=labels,
+                credible=Credible(
+                    level=CREDIBLE_LEVEL,
+                    area_km2=points.credible_area_km2[idx],
+                    n_cells=np.full(idx.size, -1, dtype=np.int64),  # not stored
+                ),
                 warnings=tuple(row.warnings or ()),
-                declination_deg=row.declination_deg,
-                wmm_model=row.wmm_model,
+                regions=None if region is None else _regions(region),
+                declination=None
+                if row.declination_deg is None
+                else Declination(deg=float(row.declination_deg), model=row.wmm_model or ""),
             )
         )
     end_fix = [_has_end_fix(rows[log_id].raw) for log_id, _ in parts]
     meta = _metadata(session, drifter_id, [rows[log_id].model_id for log_id, _ in parts])
-    declinations = {t.declination_deg for t in tracks}
+    declinations = {None if t.declination is None else t.declination.deg for t in tracks}
     if len(declinations) == 1:  # one declination for the whole file (each track's is in its own attribute)
         meta = replace(meta, declination_deg=declinations.pop())
     return tracks, end_fix, meta

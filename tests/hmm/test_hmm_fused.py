@@ -6,6 +6,7 @@ fused, bit for bit; their windows, per-thread buffers, weight tables and per-rec
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,7 @@ from driftloc.hmm import (
     CELL_MASK,
     CompassHMM,
     Emission,
+    LocalizeOptions,
     forward_backward,
     localization,
     localize,
@@ -75,7 +77,7 @@ def test_fused_localize_equals_viterbi_and_checkpointed(seed: int, kind: str, us
         end[rng.random(chain.n) < 0.5] = -np.inf
     rec = int(rng.integers(0, len(chain.P)))
     log = tiny_log(chain, obs)
-    kw: dict[str, Any] = dict(start=pi, start_record=rec)
+    kw: dict[str, Any] = dict(start_prob=pi, start_record=rec)
     try:  # localize normalises a start vector, then decodes with it (viterbi() normalises again)
         vit = viterbi(hmm, obs, check_start(pi, chain.n), end_log=end, start_record=rec)
     except ImpossibleLogError as exc:
@@ -92,7 +94,7 @@ def test_fused_localize_equals_viterbi_and_checkpointed(seed: int, kind: str, us
     assert fused.log_probability == pytest.approx(best, abs=1e-6 * (T + 1))
     log_lik, _ = reference.forward_backward(chain, emission, obs, pi, end, rec)
     assert fused.log_likelihood == pytest.approx(log_lik, rel=1e-10, abs=1e-9)
-    np.testing.assert_array_equal(fused.credible_cells, plain.credible_cells)
+    np.testing.assert_array_equal(fused.credible.n_cells, plain.credible.n_cells)
     np.testing.assert_allclose(fused.posterior, plain.posterior, rtol=1e-12, atol=1e-300)
     assert fused.log_likelihood == pytest.approx(plain.log_likelihood, rel=1e-12, abs=1e-12)
     a = forward_backward(hmm, obs, pi, end_log=end, start_record=rec, path=vit.path, marginals=True, method="fused")
@@ -153,10 +155,16 @@ def test_checkpointed_equals_fused_on_the_sample(wcofs: tuple[Chain, Groups, Com
         a = forward_backward(hmm, obs, pi, method="fused", **kw)
         assert_identical(forward_backward(hmm, obs, pi, method="checkpointed", **kw), a)
         log = make_log(chain, path, obs)
-        fused, plain = (localize(hmm, log, groups=groups, method=m) for m in ("fused", "checkpointed"))
+        fused, plain = (localize(hmm, log, LocalizeOptions(method=m), groups=groups) for m in ("fused", "checkpointed"))
         np.testing.assert_array_equal(fused.cells, plain.cells)
-        for name in ("posterior", "credible_cells", "credible_area_km2", "absorption"):
-            np.testing.assert_array_equal(getattr(fused, name), getattr(plain, name), err_msg=name)
+        assert fused.regions is not None and plain.regions is not None
+        for name, a, b in (
+            ("posterior", fused.posterior, plain.posterior),
+            ("credible cells", fused.credible.n_cells, plain.credible.n_cells),
+            ("credible area", fused.credible.area_km2, plain.credible.area_km2),
+            ("absorption", fused.regions.absorption, plain.regions.absorption),
+        ):
+            np.testing.assert_array_equal(a, b, err_msg=name)
         assert (fused.log_probability, fused.log_likelihood) == (plain.log_probability, plain.log_likelihood)
 
 
@@ -165,12 +173,12 @@ def _localize_with_end(
 ) -> Any:
     """localize() with an arbitrary end log-weight vector (patched in for the end fix)."""
     if end is None:
-        return localize(hmm, log, method=method, end="soft", **kw)
+        return localize(hmm, log, LocalizeOptions(method=method, end="soft"), **kw)
     real = localization.end_log_weights
     try:
         localization.end_log_weights = lambda *a, **k: end  # type: ignore[assignment]
         with_end = log.model_copy(update={"end": log.start})
-        return localize(hmm, with_end, method=method, end="soft", **kw)
+        return localize(hmm, with_end, LocalizeOptions(method=method, end="soft"), **kw)
     finally:
         localization.end_log_weights = real
 
@@ -196,28 +204,28 @@ def test_fused_localize_on_the_sample(wcofs: tuple[Chain, Groups, CompassHMM], m
         if k % 3 == 1:
             obs[rng.random(obs.size) < 0.15] = rng.integers(0, 9)
         log = make_log(chain, path, obs, end=k % 2 == 0)
-        kw: dict[str, Any] = [
-            {},
-            {"start": "neighbourhood", "ring": 2},
-            {"start": "uniform"},
-            {"end": "hard", "end_radius_km": 12.0},
+        options = [
+            LocalizeOptions(),
+            LocalizeOptions(start="neighbourhood", start_ring=2),
+            LocalizeOptions(start="uniform"),
+            LocalizeOptions(end="hard", end_radius_km=12.0),
         ][k % 4]
         try:
-            plain = localize(hmm, log, groups=groups, method="checkpointed", **kw)
+            plain = localize(hmm, log, replace(options, method="checkpointed"), groups=groups)
         except ImpossibleLogError as exc:
             with pytest.raises(ImpossibleLogError) as info:
-                localize(hmm, log, groups=groups, method="fused", **kw)
+                localize(hmm, log, replace(options, method="fused"), groups=groups)
             assert info.value.step == exc.step
             continue
-        fused = localize(hmm, log, groups=groups, **kw)  # auto: fused on this model
+        fused = localize(hmm, log, options, groups=groups)  # auto: fused on this model
         np.testing.assert_array_equal(fused.cells, plain.cells)
         assert fused.log_probability == plain.log_probability
-        np.testing.assert_array_equal(fused.credible_cells, plain.credible_cells)
-        np.testing.assert_allclose(fused.credible_area_km2, plain.credible_area_km2, rtol=1e-12)
+        np.testing.assert_array_equal(fused.credible.n_cells, plain.credible.n_cells)
+        np.testing.assert_allclose(fused.credible.area_km2, plain.credible.area_km2, rtol=1e-12)
         np.testing.assert_allclose(fused.posterior, plain.posterior, rtol=1e-12, atol=1e-300)
-        np.testing.assert_allclose(fused.absorption, plain.absorption, rtol=1e-10, atol=1e-15)
+        np.testing.assert_allclose(fused.regions.absorption, plain.regions.absorption, rtol=1e-10, atol=1e-15)
         assert fused.log_likelihood == pytest.approx(plain.log_likelihood, rel=1e-12)
-        assert fused.regions == plain.regions
+        assert fused.regions.labels == plain.regions.labels and fused.regions.final == plain.regions.final
     assert any(t > 0 for t in thetas)
 
 
@@ -271,11 +279,15 @@ def test_fused_impossible_logs_raise_like_viterbi() -> None:
         with pytest.raises(ImpossibleLogError) as ref:
             viterbi(hmm, o, np.eye(6)[0])
         with pytest.raises(ImpossibleLogError) as got:
-            localize(hmm, tiny_log(chain, o), end="ignore")
+            localize(hmm, tiny_log(chain, o), LocalizeOptions(end="ignore"))
         assert got.value.step == ref.value.step == step and str(got.value) == str(ref.value)
     # the end fix: cell 5 is three steps away
     with pytest.raises(ImpossibleLogError, match="end fix") as info:
-        localize(hmm, tiny_log(chain, np.array([2, 2], dtype=np.int8), end_cell=5), end="hard", end_radius_km=0.1)
+        localize(
+            hmm,
+            tiny_log(chain, np.array([2, 2], dtype=np.int8), end_cell=5),
+            LocalizeOptions(end="hard", end_radius_km=0.1),
+        )
     assert info.value.step == 1
 
 
@@ -291,13 +303,13 @@ def test_fused_workspaces_across_shapes_and_threads(wcofs: tuple[Chain, Groups, 
             chain, int(np.random.default_rng(k).integers(chain.n)), [5, 60, 100, 60][k % 4], seed=200 + k
         )
         jobs.append(make_log(chain, path, obs, end=k % 2 == 1))
-    ref = [localize(hmm, log, groups=groups, method="checkpointed") for log in jobs]
+    ref = [localize(hmm, log, LocalizeOptions(method="checkpointed"), groups=groups) for log in jobs]
     tiny_obs = np.array([2, 0, 4, 6, 8], dtype=np.int8)
-    tiny_ref = localize(small, tiny_log(small.chain, tiny_obs), end="ignore", method="checkpointed")
+    tiny_ref = localize(small, tiny_log(small.chain, tiny_obs), LocalizeOptions(end="ignore", method="checkpointed"))
 
     def run(k: int) -> Any:
         if k % 5 == 4:  # another model and length in between
-            tr = localize(small, tiny_log(small.chain, tiny_obs), end="ignore")
+            tr = localize(small, tiny_log(small.chain, tiny_obs), LocalizeOptions(end="ignore"))
             np.testing.assert_array_equal(tr.cells, tiny_ref.cells)
         return localize(hmm, jobs[k % len(jobs)], groups=groups)
 
@@ -306,7 +318,7 @@ def test_fused_workspaces_across_shapes_and_threads(wcofs: tuple[Chain, Groups, 
     for k, tr in enumerate(got):
         r = ref[k % len(jobs)]
         np.testing.assert_array_equal(tr.cells, r.cells)
-        np.testing.assert_array_equal(tr.credible_cells, r.credible_cells)
+        np.testing.assert_array_equal(tr.credible.n_cells, r.credible.n_cells)
         np.testing.assert_allclose(tr.posterior, r.posterior, rtol=1e-12, atol=1e-300)
 
 
@@ -327,7 +339,8 @@ def test_fused_limit_and_weight_tables_fall_back(
     assert_same_posterior(forward_backward(bare, obs, pi, path=path, marginals=True, method="fused"), ref)
     log = make_log(chain, path, obs)
     np.testing.assert_array_equal(
-        localize(bare, log, method="fused").cells, localize(hmm, log, method="checkpointed").cells
+        localize(bare, log, LocalizeOptions(method="fused")).cells,
+        localize(hmm, log, LocalizeOptions(method="checkpointed")).cells,
     )
     with pytest.raises(ValueError, match="method"):
         forward_backward(hmm, obs, pi, method="fast")

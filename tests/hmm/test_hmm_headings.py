@@ -14,7 +14,7 @@ from scipy.stats import vonmises
 
 from driftloc.compass import SYMBOLS, bearing_deg
 from driftloc.declination import declination
-from driftloc.hmm import Emission, localize
+from driftloc.hmm import Emission, LocalizeOptions, localize
 from driftloc.hmm.headings import UNIFORM_FLOOR, sector_table
 from driftloc.log import CompassLog
 from tests.hmm.models import random_chain
@@ -96,9 +96,9 @@ def test_heading_log_equals_the_dense_reference(seed: int, method: str) -> None:
     sigma = float(rng.uniform(5, 40))
     log = heading_log(chain, readings, T, compass_sigma_deg=sigma)
     pi = rng.random(chain.n) + 0.1
-    track = localize(chain, log, start=pi, method=method)
+    track = localize(chain, log, LocalizeOptions(method=method), start_prob=pi)
     best, loglik, _ = dense_decode(reference_heading_matrices(chain, readings, T, sigma), pi)
-    assert track.n_points == T + 1 and track.declination_deg is None
+    assert track.n_points == T + 1 and track.declination is None
     assert track.log_likelihood == pytest.approx(loglik, abs=1e-9)
     assert track.log_probability == pytest.approx(best, abs=1e-6)
     M = reference_heading_matrices(chain, readings, T, sigma)
@@ -120,7 +120,7 @@ def test_sector_reading_over_two_model_steps(seed: int) -> None:
     )  # fmt: skip
     pi = rng.random(chain.n) + 0.1
     emission = Emission()
-    track = localize(chain, log, start=pi)
+    track = localize(chain, log, start_prob=pi)
     logq = np.log(emission.matrix())
     n = chain.n
     src, dst = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
@@ -178,7 +178,8 @@ def test_magnetic_north_is_turned_by_the_wmm_declination(wcofs: Any) -> None:
     magnetic = localize(hmm, sample_heading_log(chain, degs, "magnetic"))
     as_true = localize(hmm, true_log)
     unturned = localize(hmm, sample_heading_log(chain, degs, "true"))
-    assert magnetic.declination_deg == pytest.approx(dec.deg) and magnetic.wmm_model == "WMM-2020"
+    assert magnetic.declination is not None and magnetic.declination.deg == pytest.approx(dec.deg)
+    assert magnetic.declination.model == "WMM-2020"
     assert magnetic.to_geojson()["properties"]["declination_deg"] == pytest.approx(dec.deg)
     np.testing.assert_array_equal(magnetic.cells, as_true.cells)
     assert magnetic.log_likelihood == pytest.approx(as_true.log_likelihood, abs=1e-6)
@@ -196,9 +197,9 @@ def test_the_track_ends_at_the_end_fix_and_shrinks_toward_it(wcofs: Any) -> None
     track = localize(hmm, sample_heading_log(chain, degs, "true", fix))
     assert (track.lon[-1], track.lat[-1]) == (fix["lon"], fix["lat"])
     assert track.to_geojson()["geometry"]["coordinates"][-1] == [fix["lon"], fix["lat"]]
-    assert track.credible_cells[-1] <= 2 < free.credible_cells[-1]
-    assert track.credible_area_km2[-2] <= free.credible_area_km2[-2]
-    assert track.warnings == () and track.end_p_value is not None and track.end_p_value > 1e-3
+    assert track.credible.n_cells[-1] <= 2 < free.credible.n_cells[-1]
+    assert track.credible.area_km2[-2] <= free.credible.area_km2[-2]
+    assert track.warnings == () and track.end_fix is not None and track.end_fix.p_value is not None and track.end_fix.p_value > 1e-3
 
 
 def test_an_unreachable_end_fix_warns_and_strict_mode_refuses(wcofs: Any) -> None:
@@ -215,7 +216,7 @@ def test_an_unreachable_end_fix_warns_and_strict_mode_refuses(wcofs: Any) -> Non
     assert (track.lon[-1], track.lat[-1]) == (fix["lon"], fix["lat"])
     assert track.to_geojson()["properties"]["warnings"] == list(track.warnings)
     with pytest.raises(FixError, match="unreachable"):
-        localize(hmm, log, strict=True)
+        localize(hmm, log, LocalizeOptions(strict=True))
 
 
 def test_a_start_on_land_warns(wcofs: Any) -> None:
@@ -248,4 +249,4 @@ def test_a_log_past_the_last_forecast_record_warns() -> None:
         "the last matrix is held from 2024-01-01T03:00:00Z",
     )
     with pytest.raises(FixError, match="past the model's end"):
-        localize(chain, past, strict=True)
+        localize(chain, past, LocalizeOptions(strict=True))

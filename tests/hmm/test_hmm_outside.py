@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from driftloc.cellmap import Chain, build_chain
 from driftloc.compass import N_SYMBOLS, move_direction
 from driftloc.fields import regular_layer
-from driftloc.hmm import CompassHMM, Emission, end_log_weights, localize
+from driftloc.hmm import CompassHMM, Emission, LocalizeOptions, end_log_weights, localize
 from driftloc.outside import with_outside
 from tests.hmm.models import random_chain, tiny_log
 
@@ -86,14 +86,15 @@ def test_localize_equals_one_explicit_outside_state(seed: int, kind: str, with_e
     end = end_log_weights(chain.grid, log.end.lon, log.end.lat, "soft") if log.end is not None else None
     ll, lp, cells, p_out = brute_force(chain, em, obs, pi, end)
     for method in ("fused", "checkpointed"):
-        track = localize(CompassHMM(chain, em), log, start=pi, method=method, end="soft")
+        track = localize(CompassHMM(chain, em), log, LocalizeOptions(method=method, end="soft"), start_prob=pi)
         assert track.log_likelihood == pytest.approx(ll, rel=1e-9, abs=1e-9)
         assert track.log_probability == pytest.approx(lp, rel=1e-9, abs=1e-9)
         np.testing.assert_array_equal(track.cells, cells)
-        np.testing.assert_array_equal(track.outside, cells < 0)
-        assert track.outside_probability == pytest.approx(p_out, rel=1e-9, abs=1e-12)
+        assert track.outside is not None
+        np.testing.assert_array_equal(track.outside.mask, cells < 0)
+        assert track.outside.probability == pytest.approx(p_out, rel=1e-9, abs=1e-12)
         if with_end:
-            assert not track.outside[-1]
+            assert not track.outside.mask[-1]
 
 
 def test_ghost_ring_is_one_absorbing_state() -> None:
@@ -124,18 +125,19 @@ def test_a_drifter_carried_out_through_an_open_edge_ends_outside() -> None:
     start = int(chain.grid.id_map[4, 24])  # 15 cells from the east edge: out during the 4th step
     obs = np.full(6, 2, dtype=np.int8)  # E E E E E E
     track = localize(chain, tiny_log(chain, obs, start_cell=start))
-    assert track.outside.tolist() == [False] * 4 + [True] * 3
-    assert track.left_domain_at == np.datetime64("2024-01-03T00:00:00")
-    assert track.cells.tolist()[4:] == [-1, -1, -1] and track.outside_probability > 0.99
+    assert track.outside is not None and track.outside.mask.tolist() == [False] * 4 + [True] * 3
+    assert track.outside.left_at == np.datetime64("2024-01-03T00:00:00")
+    assert track.cells.tolist()[4:] == [-1, -1, -1] and track.outside.probability > 0.99
     # outside points sit one cell beyond the eastern edge, where the drifter left
     assert np.all(track.lon[4:] > chain.grid.lon.max())
     props = track.to_geojson()["properties"]
     assert props["left_domain_at"] == "2024-01-03T00:00:00Z" and props["outside"][-1] is True
-    assert props["outside_probability"] == pytest.approx(track.outside_probability)
+    assert props["outside_probability"] == pytest.approx(track.outside.probability)
     # the same drift in a wall-bounded basin stays inside (against the eastern wall)
     land = np.zeros((9, 40), dtype=bool)
     land[0, :] = land[-1, :] = land[:, 0] = land[:, -1] = True
     basin = build_chain(eastward(land), dt=43200.0, littoral=0)
     inside = localize(basin, tiny_log(basin, obs, start_cell=int(basin.grid.id_map[4, 24])))
-    assert not inside.outside.any() and inside.left_domain_at is None and inside.outside_probability == 0.0
+    assert inside.outside is not None and not inside.outside.mask.any()
+    assert inside.outside.left_at is None and inside.outside.probability == 0.0
     assert basin.grid.ix[inside.cells[-1]] == 38

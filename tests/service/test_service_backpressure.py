@@ -26,11 +26,11 @@ def blocking_localize(monkeypatch):
     started = threading.Event()
     real = pipeline.localize
 
-    def localize(hmm, compass_log, **kw):
+    def localize(hmm, compass_log, *args, **kw):
         if compass_log.log_id.startswith("slow"):
             started.set()
             assert release.wait(30)
-        return real(hmm, compass_log, **kw)
+        return real(hmm, compass_log, *args, **kw)
 
     monkeypatch.setattr(pipeline, "localize", localize)
     yield release, started

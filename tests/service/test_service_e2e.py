@@ -35,10 +35,11 @@ async def test_posted_log_gives_the_track_localize_gives(client, drifter_id, mak
     expected = localize(sample_model.chain, log, groups=sample_model.groups)
     assert summary["model_id"] == sample_model.meta.model_id
     assert summary["log_probability"] == pytest.approx(expected.log_probability)
-    assert summary["region"]["label"] == expected.final_region
-    assert list(summary["region"]["absorption"]) == list(expected.attractor_labels)
+    assert expected.regions is not None
+    assert summary["region"]["label"] == expected.regions.final
+    assert list(summary["region"]["absorption"]) == list(expected.regions.attractors)
     assert list(summary["region"]["absorption"].values()) == pytest.approx(
-        np.asarray(expected.absorption).ravel().tolist())
+        np.asarray(expected.regions.absorption).ravel().tolist())
     assert summary["last"]["cell"] == int(expected.cells[-1])
     assert summary["last"]["time"] == iso(expected.times[-1])
 
@@ -54,7 +55,7 @@ async def test_posted_log_gives_the_track_localize_gives(client, drifter_id, mak
                                np.column_stack([expected.lon, expected.lat]))
     assert props["datetimes"] == [iso(t) for t in expected.times]
     assert props["posterior"] == pytest.approx(expected.posterior.tolist())
-    assert props["credible_area_km2"] == pytest.approx(expected.credible_area_km2.tolist())
+    assert props["credible_area_km2"] == pytest.approx(expected.credible.area_km2.tolist())
 
     # with one log, the drifter's stitched track is that log's track
     r = await client.get(f"/drifters/{drifter_id}/track", headers=operator)
@@ -65,7 +66,7 @@ async def test_posted_log_gives_the_track_localize_gives(client, drifter_id, mak
     d = r.json()
     assert d["last_time"] == iso(expected.times[-1])
     assert (d["last_lat"], d["last_lon"]) == pytest.approx((expected.lat[-1], expected.lon[-1]))
-    assert d["last_region"] == expected.final_region
+    assert d["last_region"] == expected.regions.final
     assert d["last_log_id"] == log.log_id
 
 

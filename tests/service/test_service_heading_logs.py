@@ -59,7 +59,8 @@ async def test_a_heading_log_over_http_ends_at_its_fix(client, drifter_id, make_
     # warning (the last matrix held), and no warning about the fixes
     assert [w for w in summary["warnings"] if HELD not in w] == [] and summary["wmm_model"] == "WMM-2020"
     assert any(HELD in w for w in summary["warnings"])
-    assert summary["declination_deg"] == pytest.approx(expected.declination_deg) and expected.declination_deg > 10
+    assert expected.declination is not None and expected.declination.deg > 10
+    assert summary["declination_deg"] == pytest.approx(expected.declination.deg)
     assert (summary["last"]["lon"], summary["last"]["lat"]) == (fix["lon"], fix["lat"])
     track = (await client.get(summary["track_url"])).json()
     assert track["geometry"]["coordinates"][-1] == [fix["lon"], fix["lat"]]

@@ -8,7 +8,7 @@ from datetime import UTC, datetime
 import numpy as np
 from sqlalchemy import insert
 
-from driftloc.hmm import Track
+from driftloc.hmm import Credible, Track
 from service.storage.tables import Drifter, Log, LogStatus
 from service.storage.tracks import read_track, write_track
 
@@ -24,11 +24,9 @@ def _track(n: int) -> Track:
         lon=-125.0 + rng.random(n),
         lat=np.nextafter(44.0 + rng.random(n), 90.0),
         posterior=post,
-        credible_area_km2=rng.random(n) * 1e3,
-        credible_cells=np.ones(n, dtype=np.int64),
-        credible_level=0.9,
         log_probability=-1.0,
         log_likelihood=-1.0,
+        credible=Credible(level=0.9, area_km2=rng.random(n) * 1e3, n_cells=np.ones(n, dtype=np.int64)),
     )
 
 
@@ -51,7 +49,7 @@ def test_stored_points_read_back_exactly(fresh_services):
     expected_times = [t.replace(tzinfo=UTC) for t in track.times.astype("datetime64[us]").tolist()]
     assert points.datetimes() == expected_times
     for name, column in (("lat", track.lat), ("lon", track.lon), ("posterior", track.posterior),
-                         ("credible_area_km2", track.credible_area_km2)):
+                         ("credible_area_km2", track.credible.area_km2)):
         assert getattr(points, name).tobytes() == column.tobytes(), name  # bit for bit, subnormals included
     assert points.cells.tolist() == track.cells.tolist()
     assert points.log_ids.tolist() == ["bulk"] * track.n_points
