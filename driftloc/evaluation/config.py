@@ -1,4 +1,6 @@
-"""What determines an evaluation: :class:`EvaluationConfig` (a frozen record of every knob).
+"""What determines an evaluation: :class:`EvaluationConfig` (a frozen record of every knob, the
+one way to configure :func:`~driftloc.evaluation.run_evaluation`; ``driftloc evaluate``'s flags
+map onto it).
 
 The names in :attr:`EvaluationConfig.truth` and :attr:`EvaluationConfig.methods` refer to truth
 settings (:mod:`driftloc.evaluation.truth`) and methods (:mod:`driftloc.evaluation.methods`);
@@ -42,7 +44,8 @@ class EvaluationConfig:
         steps: log lengths (number of compass readings) of experiment ``length``.
         region_steps, region_runs: log length and drifters per region (experiment ``region``).
         start_steps, start_runs: log length and drifters (experiment ``start``).
-        truth: truth settings to evaluate (names of :class:`~driftloc.evaluation.truth.Setting`).
+        truth: truth settings to evaluate (names of :class:`~driftloc.evaluation.truth.Setting`;
+            like ``experiments`` and ``methods``, a sequence or one comma-separated string).
         experiments: experiments to run (subset of :data:`EXPERIMENTS`).
         seed: base seed of every run's generator.
         diffusivity: truth diffusivity K in m^2/s (``rk4*`` settings).
@@ -112,6 +115,12 @@ class EvaluationConfig:
     methods: tuple[str, ...] = METHODS
 
     def __post_init__(self) -> None:
+        for name in ("truth", "experiments", "methods"):  # a comma-separated string is its names
+            names = getattr(self, name)
+            if isinstance(names, str):
+                names = [n.strip() for n in names.split(",") if n.strip()]
+            object.__setattr__(self, name, tuple(names))
+        object.__setattr__(self, "steps", tuple(int(n) for n in self.steps))
         for name in ("runs", "region_runs", "start_runs", "region_steps", "start_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from driftloc.analysis import Groups
 from driftloc.cellmap import Chain
 from driftloc.errors import ImpossibleLogError, LeftDomainError
-from driftloc.evaluation.config import DEFAULT_TRUTHS, EvaluationConfig
+from driftloc.evaluation.config import EvaluationConfig
 from driftloc.evaluation.methods import BUILTIN_METHODS, Estimate, Estimator, Method, MethodContext, filter_diffusivity
 from driftloc.evaluation.metrics import coverage, displacement_km, off_support, track_errors
 from driftloc.evaluation.report import write_report
@@ -48,6 +48,7 @@ from driftloc.layer import Layer
 from driftloc.model import Model
 from driftloc.simulate import TrueTrack, record_time
 
+DEFAULT_CONFIG = EvaluationConfig()
 #: stable integer codes of the experiments in the per-run seeds (never reuse or renumber)
 EXPERIMENT_CODES = {"length": 1, "region": 2, "start": 3}
 
@@ -136,33 +137,27 @@ def _catalogue(
 
 def run_evaluation(
     model: Model | str | Path,
+    config: EvaluationConfig = DEFAULT_CONFIG,
     *,
-    runs: int = 50,
-    steps: Sequence[int] = (20, 40, 60, 80, 100),
-    seed: int = 0,
-    truth: str | Sequence[str] = DEFAULT_TRUTHS,
-    progress: bool = True,
-    config: EvaluationConfig | None = None,
     truth_layer: Layer | None = None,
+    plugins: Sequence[Setting | Method] = (),
     report_dir: str | Path | None = None,
     examples: bool = True,
-    plugins: Sequence[Setting | Method] = (),
-    **options: Any,
+    progress: bool = True,
 ) -> EvaluationReport:
-    """Run the paper's three experiments on ``model`` in the given truth settings.
+    """Run the paper's three experiments on ``model`` as ``config`` says.
 
     Args:
         model: a :class:`~driftloc.model.Model` or the path of a saved model directory.
-        runs, steps, seed, truth: the main knobs (ignored when ``config`` is given); ``truth``
-            is one setting name, a comma-separated string or a sequence.
-        progress: show a tqdm progress bar on stderr.
-        config: a full :class:`EvaluationConfig` (overrides the knobs above and ``options``).
-        truth_layer: the ROMS layer of the ``rk4-layer`` setting (on the model's grid).
+        config: everything that determines the evaluation (:class:`EvaluationConfig`;
+            :meth:`EvaluationConfig.quick` for a smoke test).
+        truth_layer: the ROMS layer of the ``rk4-layer``, ``rk4-forecast`` and ``later-day``
+            settings (on the model's grid).
+        plugins: more truth settings and methods, available by name in ``config.truth`` and
+            ``config.methods`` beside the built-ins.
         report_dir: also write the report there (:func:`~driftloc.evaluation.report.write_report`).
         examples: keep one example drifter per setting for the map figure.
-        plugins: more truth settings and methods, available by name in ``truth`` and
-            ``config.methods`` beside the built-ins.
-        **options: any other :class:`EvaluationConfig` field.
+        progress: show a tqdm progress bar on stderr.
 
     Returns:
         The :class:`EvaluationReport`.
@@ -172,9 +167,6 @@ def run_evaluation(
     from driftloc.model import load_model
 
     mdl = load_model(model) if isinstance(model, str | Path) else model
-    if config is None:
-        names = tuple(t.strip() for t in truth.split(",")) if isinstance(truth, str) else tuple(truth)
-        config = EvaluationConfig(runs=runs, steps=tuple(int(s) for s in steps), seed=seed, truth=names, **options)
     cfg = config
     setting_specs, method_specs = _catalogue(cfg, plugins)
     chain, groups = mdl.chain, mdl.groups

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zlib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -47,31 +48,23 @@ def test_plan_orders_settings_then_experiments():
 
 
 def test_run_evaluation_api(tiny_model):
-    rep = run_evaluation(
-        tiny_model,
-        runs=3,
-        steps=(5,),
-        truth="chain,rk4-perturbed",
-        progress=False,
-        experiments=("length",),
-        particles=40,
-    )
+    cfg = EvaluationConfig(runs=3, steps=[5], truth="chain,rk4-perturbed", experiments=("length",), particles=40)
+    assert (cfg.truth, cfg.steps) == (("chain", "rk4-perturbed"), (5,))
+    rep = run_evaluation(tiny_model, cfg, progress=False)
     assert rep.settings() == ["chain", "rk4-perturbed"]
     assert rep.configs("length") == ["5"]
     v = rep.errors("chain", "length", "5", "hmm", "final_km")
     assert v.shape == (3,) and np.all(v >= 0)
     # per-run seeds do not depend on what else is evaluated
-    solo = run_evaluation(
-        tiny_model, runs=3, steps=(5,), truth="rk4-perturbed", progress=False, experiments=("length",), particles=40
-    )
+    solo = run_evaluation(tiny_model, replace(cfg, truth=("rk4-perturbed",)), progress=False)
     np.testing.assert_array_equal(
         solo.errors("rk4-perturbed", "length", "5", "hmm", "summed_km"),
         rep.errors("rk4-perturbed", "length", "5", "hmm", "summed_km"),
     )
     with pytest.raises(ValueError, match="truth_layer"):
-        run_evaluation(tiny_model, runs=1, steps=(3,), truth="rk4-layer", progress=False)
+        run_evaluation(tiny_model, EvaluationConfig(runs=1, steps=(3,), truth="rk4-layer"), progress=False)
     with pytest.raises(ValueError, match="unknown truth"):
-        run_evaluation(tiny_model, runs=1, steps=(3,), truth="nonsense", progress=False)
+        run_evaluation(tiny_model, EvaluationConfig(runs=1, steps=(3,), truth="nonsense"), progress=False)
     with pytest.raises(ValueError, match="include 'hmm'"):
         EvaluationConfig(methods=("dead_reckoning",))
     with pytest.raises(ValueError, match="unknown metric"):

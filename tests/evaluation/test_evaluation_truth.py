@@ -141,7 +141,7 @@ def test_a_new_ocean_plugs_in(tiny_model):
 
 def test_layer_ocean_needs_a_layer_and_says_which_record(tiny_model, wcofs_layer, wcofs_chain):
     with pytest.raises(ValueError, match="rk4-layer.*truth_layer"):
-        run_evaluation(tiny_model, runs=1, steps=(3,), truth="rk4-layer", progress=False)
+        run_evaluation(tiny_model, EvaluationConfig(runs=1, steps=(3,), truth="rk4-layer"), progress=False)
     # the model is built from record 0 of the sample: record 0 differs by nothing, 3 h later by something
     same = layer_detail(wcofs_layer, 0, wcofs_chain, 0)
     assert "record 0" in same and "+0 h" in same and "median difference 0.00 m/s" in same
