@@ -99,6 +99,7 @@ def analyse_one(ny: int, matrix: str, k: int, integrator: str) -> dict[str, floa
         samples=3,
         depth=0.0,
         integrator=integrator,
+        edges="closed",  # the saved matrix without its exits: labelled as before open edges were the default
     )
     c0, t0 = _cpu(), time.perf_counter()
     groups = analyze(P, absorption=True)

@@ -93,8 +93,9 @@ class Chain:
         boundary: boundary-cell rule.
         depth: layer depth in metres (positive down).
         integrator: ``"rk4"`` flow map or the paper's ``"euler"`` step.
-        edges: ``"open"`` (images beyond the grid's edge leave the domain) or ``"closed"``
-            (snapped to the nearest water cell, as models built before open edges did).
+        edges: ``"open"`` (default: images beyond the grid's edge leave the domain) or
+            ``"closed"`` (snapped to the nearest water cell, as models built before open edges
+            did); a chain built by hand with row-stochastic matrices says ``"closed"``.
         exit: one ``(N,)`` float64 per matrix: the probability of leaving the domain during
             the step from each cell (``()``: none, a closed chain).
         valid_until: end of the time the chain covers (exclusive); NaT: ``times[-1] + dt``.
@@ -114,7 +115,7 @@ class Chain:
     samples: int
     depth: float
     integrator: str = "rk4"
-    edges: str = "closed"
+    edges: str = "open"
     exit: tuple[NDArray[np.float64], ...] = ()
     valid_until: np.datetime64 = field(default_factory=lambda: np.datetime64("NaT", "s"))
     outside: NDArray[np.bool_] | None = None
@@ -219,7 +220,7 @@ def perfect_images(
     dt: float,
     samples: int = 1,
     *,
-    edges: Edges | str = "closed",
+    edges: Edges | str = "open",
     velocity: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> NDArray[np.int64]:
     """Perfect-motion images: ``(N, samples**2)`` int64 ids of the water cell nearest to the Euler
@@ -304,7 +305,7 @@ def transition_matrix(
     r: float,
     rule: str,
     boundary: str,
-    edges: Edges | str = "closed",
+    edges: Edges | str = "open",
 ) -> sp.csr_matrix:
     """The ``(N, N)`` CSR transition matrix of :func:`transition_with_exit`."""
     return transition_with_exit(grid, images, r, rule, boundary, edges)[0]
@@ -316,7 +317,7 @@ def transition_with_exit(
     r: float,
     rule: str,
     boundary: str,
-    edges: Edges | str = "closed",
+    edges: Edges | str = "open",
 ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
     """Assemble the ``(N, N)`` CSR transition matrix from perfect-motion ``images`` ``(N, m)``
     and the ``(N,)`` float64 probability of leaving the domain.

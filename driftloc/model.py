@@ -99,7 +99,8 @@ class ModelMeta:
     #: a frozen record (models written before forecast time; served by time all the same)
     time_axis: str = "records"
     #: ``"open"``: images beyond the grid's edge left the domain (rows sum to 1 - exit);
-    #: ``"closed"``: they were snapped to the nearest water cell (models written before)
+    #: ``"closed"``: they were snapped to the nearest water cell. The default is not the build
+    #: default (open): it reads artifacts written before open edges, which have no such entry
     edges: str = "closed"
     #: how many source records the chain's steps integrate through (``None``: not recorded)
     source_records: int | None = None

@@ -15,7 +15,7 @@ from driftloc.cellmap import RULES, build_chain, grid_from_layer, perfect_images
 def test_perfect_image_of_uniform_drift_is_the_shifted_cell():
     layer = fields.uniform_drift(ny=10, nx=20, u=0.5, v=0.0, cell_m=1000.0)
     grid = grid_from_layer(layer, littoral=0)
-    img = perfect_images(grid, layer, 0, dt=4000.0)[:, 0]  # 2 km east = 2 cells
+    img = perfect_images(grid, layer, 0, dt=4000.0, edges="closed")[:, 0]  # 2 km east = 2 cells, snapped
     ix_img = grid.ix[img]
     expected = np.minimum(grid.ix + 2, 19)
     assert (ix_img == expected).all()

@@ -59,6 +59,7 @@ def make_chain(
         boundary="flow",
         samples=1,
         depth=0.0,
+        edges="closed",
     )
 
 
