@@ -72,7 +72,7 @@ from driftloc.hmm.headings import DEFAULT_COMPASS_SIGMA_DEG, HeadingEmission, lo
 from driftloc.hmm.localization import Decoded, Fixes, decode, fix_weights, localize, summarise
 from driftloc.hmm.options import EndMode, LocalizeOptions
 from driftloc.hmm.packing import CELL_MASK, MAX_CELLS, SYM_SHIFT, pack
-from driftloc.hmm.posterior import FUSED_MAX_ENTRIES, Method
+from driftloc.hmm.posterior import FUSED_MAX_ENTRIES, PosteriorMethod
 from driftloc.hmm.results import Posterior, ViterbiResult
 from driftloc.hmm.structures import (
     WEIGHT_TABLE_MAX_BYTES,
@@ -114,8 +114,8 @@ __all__ = [
     "HeadingEmission",
     "Links",
     "LocalizeOptions",
-    "Method",
     "Posterior",
+    "PosteriorMethod",
     "Outside",
     "Predecessors",
     "Regions",

@@ -33,7 +33,7 @@ from driftloc.hmm.inputs import (
     unreachable_end,
 )
 from driftloc.hmm.kernels.viterbi import backtrack, path_score, viterbi_parallel, viterbi_serial
-from driftloc.hmm.posterior import Method, checkpointed, fused, use_fused
+from driftloc.hmm.posterior import PosteriorMethod, checkpointed, fused, use_fused
 from driftloc.hmm.results import Posterior, ViterbiResult
 from driftloc.hmm.structures import CompassHMM, as_hmm, log_records, stack
 
@@ -221,7 +221,7 @@ def forward_backward(
     max_dense: int = MAX_DENSE_ENTRIES,
     emission: Emission | None = None,
     threads: int | None = None,
-    method: Method | str = "auto",
+    method: PosteriorMethod | str = "auto",
 ) -> Posterior:
     """Posterior marginals of the cell at every step (scaled forward-backward).
 

@@ -31,7 +31,7 @@ from driftloc.hmm.fixes import check_depth, end_log_weights, record_for_time, st
 from driftloc.hmm.headings import log_inputs
 from driftloc.hmm.inputs import check_end, check_start
 from driftloc.hmm.options import LocalizeOptions
-from driftloc.hmm.posterior import Method, fused, use_fused
+from driftloc.hmm.posterior import PosteriorMethod, fused, use_fused
 from driftloc.hmm.results import Posterior, ViterbiResult
 from driftloc.hmm.structures import CompassHMM, as_hmm, log_records
 from driftloc.hmm.track import Credible, EndFix, Outside, Regions, Track
@@ -369,7 +369,7 @@ def _decode(
     record: int,
     level: float,
     threads: int | None,
-    method: Method | str,
+    method: PosteriorMethod | str,
     dense: bool = False,
 ) -> tuple[ViterbiResult, Posterior]:
     """The Viterbi path and the posterior summaries along it, by the fused passes or

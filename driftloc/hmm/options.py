@@ -9,8 +9,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from driftloc.hmm.fixes import StartMode
-from driftloc.hmm.posterior import POSTERIOR_METHODS
-from driftloc.hmm.posterior import Method as PosteriorMethod
+from driftloc.hmm.posterior import POSTERIOR_METHODS, PosteriorMethod
 from driftloc.timeline import VALIDITY_POLICIES, ValidityPolicy
 
 EndMode = Literal["fix", "soft", "hard", "ignore"]

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,8 +46,10 @@ from driftloc.hmm.results import Posterior, ViterbiResult
 from driftloc.hmm.structures import CompassHMM, FusedPlan
 from driftloc.hmm.workspace import workspace
 
-Method = Literal["auto", "fused", "checkpointed"]
-POSTERIOR_METHODS: tuple[str, ...] = ("auto", "fused", "checkpointed")
+#: how the forward-backward passes keep their vectors (``method=`` of
+#: :func:`~driftloc.hmm.forward_backward` and :class:`~driftloc.hmm.LocalizeOptions`)
+PosteriorMethod = Literal["auto", "fused", "checkpointed"]
+POSTERIOR_METHODS: tuple[str, ...] = get_args(PosteriorMethod)
 
 #: the fused passes keep all T + 1 forward vectors and (for the Viterbi) score rows, 8 bytes
 #: each per cell and step, and a list of the cells the Viterbi reached (4 bytes each at most):
@@ -55,7 +57,7 @@ POSTERIOR_METHODS: tuple[str, ...] = ("auto", "fused", "checkpointed")
 FUSED_MAX_ENTRIES = 2_000_000
 
 
-def use_fused(method: Method | str, n: int, T: int) -> bool:
+def use_fused(method: PosteriorMethod | str, n: int, T: int) -> bool:
     """Whether ``method`` runs :func:`fused` (else :func:`checkpointed`) for ``n`` cells and T
     readings: ``"auto"`` does up to :data:`FUSED_MAX_ENTRIES` entries ``(T + 1) n``."""
     if method == "auto":
