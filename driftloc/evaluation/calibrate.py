@@ -221,10 +221,10 @@ def final_miss_km(chain: Chain, log: CompassLog, q: float) -> float:
 
     assert log.end is not None
     try:
-        tr = localize(CompassHMM(chain, Emission(q=q)), log, LocalizeOptions(end="ignore"))
+        track = localize(CompassHMM(chain, Emission(q=q)), log, LocalizeOptions(end="ignore"))
     except ImpossibleLogError:
         return float("nan")
-    return float(haversine_m(tr.lon[-1], tr.lat[-1], log.end.lon, log.end.lat)) / 1000.0
+    return float(haversine_m(track.lon[-1], track.lat[-1], log.end.lon, log.end.lat)) / 1000.0
 
 
 def split_logs(logs: Sequence[CompassLog], holdout: float, seed: int = 0) -> tuple[list[CompassLog], list[CompassLog]]:

@@ -166,10 +166,10 @@ def run_evaluation(
 
     from driftloc.model import load_model
 
-    mdl = load_model(model) if isinstance(model, str | Path) else model
+    loaded = load_model(model) if isinstance(model, str | Path) else model
     cfg = config
     setting_specs, method_specs = _catalogue(cfg, plugins)
-    chain, groups = mdl.chain, mdl.groups
+    chain, groups = loaded.chain, loaded.groups
     emission = Emission(q=cfg.q)
     model_field = GridField.from_chain(chain)
     tctx = TruthContext(chain, model_field, truth_layer, cfg, record_time(chain.times, cfg.start_record))
@@ -231,7 +231,7 @@ def run_evaluation(
     report = EvaluationReport(
         config=cfg,
         model_info={
-            **_model_info(mdl, cfg, {name: o.detail for name, (o, _) in truths.items() if o.detail}),
+            **_model_info(loaded, cfg, {name: o.detail for name, (o, _) in truths.items() if o.detail}),
             "redrawn": redrawn,
         },
         records=tuple(records),
@@ -266,8 +266,8 @@ def _draw(
     estimate. With open edges a drifter may leave the domain (no truth after that:
     :class:`~driftloc.errors.LeftDomainError`), or its log may be impossible under the model
     (the chain sends all the mass of its cells out while the truth stays); another start cell
-    is drawn then, and ``redrawn`` counts why. A closed model never redraws, so its runs are
-    the same random numbers as before."""
+    is drawn then, and ``redrawn`` counts why. A closed model never redraws, so each of its runs
+    draws exactly the random numbers of :func:`run_seed`'s order."""
     cells = item.cells
     for _ in range(MAX_DRAWS):
         k = int(rng.integers(n_cells if cells is None else cells.size))
@@ -286,12 +286,12 @@ def _draw(
     )
 
 
-def _model_info(mdl: Model, cfg: EvaluationConfig, truth_details: dict[str, str]) -> dict[str, Any]:
-    chain = mdl.chain
+def _model_info(model: Model, cfg: EvaluationConfig, truth_details: dict[str, str]) -> dict[str, Any]:
+    chain = model.chain
     return {
-        "name": mdl.meta.name,
-        "path": str(mdl.path) if mdl.path else None,
-        "checksum": mdl.checksum,
+        "name": model.meta.name,
+        "path": str(model.path) if model.path else None,
+        "checksum": model.checksum,
         "n_cells": chain.n,
         "grid_shape": list(chain.grid.shape),
         "dt_s": chain.dt,
@@ -303,7 +303,7 @@ def _model_info(mdl: Model, cfg: EvaluationConfig, truth_details: dict[str, str]
         "cell_km": cell_km(chain),
         "median_speed_ms": float(np.median(np.hypot(chain.u[0], chain.v[0]))),
         "pf_diffusivity": filter_diffusivity(chain, cfg),
-        "groups": mdl.groups.summary(),
+        "groups": model.groups.summary(),
         "truth_details": truth_details,
     }
 

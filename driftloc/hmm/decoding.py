@@ -120,7 +120,7 @@ def viterbi(
     obs = check_observations(observations, hmm.logQt.shape[0])
     pi = check_start(start_prob, hmm.n)
     end = check_end(end_log, hmm.n)
-    used, blk = log_records(hmm, obs.size, start_record)
+    used, step_block = log_records(hmm, obs.size, start_record)
     preds = [hmm.predecessors(r) for r in used]
     ptr, (code, logp) = stack(preds, ("code", "logp"))
     max_in = max(pr.max_indegree for pr in preds)
@@ -136,7 +136,7 @@ def viterbi(
     logqt = hmm.logQt
     alive = np.zeros((parts, obs.size), dtype=np.int64)
     kernel = viterbi_parallel if parts > 1 else viterbi_serial
-    dead = kernel(buf, obs, blk, ptr, code, logp, logqt, back, halo, K, parts, CHUNK_CELLS, alive)
+    dead = kernel(buf, obs, step_block, ptr, code, logp, logqt, back, halo, K, parts, CHUNK_CELLS, alive)
     if dead >= 0:
         raise impossible(obs, int(dead))
     final = buf[obs.size % (K + 1)]
@@ -145,7 +145,7 @@ def viterbi(
     last = int(np.argmax(final))
     if not np.isfinite(final[last]):
         raise unreachable_end(int(obs.size))
-    path = backtrack(last, back, blk, ptr, code)
+    path = backtrack(last, back, step_block, ptr, code)
     del back
     exact = _path_log_probability(hmm, obs, pi, path, end, start_record)
     return ViterbiResult(path=path, log_probability=exact)
@@ -259,8 +259,10 @@ def forward_backward(
             f"dense marginals would hold {(T + 1) * n:,} values (> {max_dense:,}); "
             "use the per-step summaries (marginals=False)"
         )
-    used, blk = log_records(hmm, T, start_record)
+    used, step_block = log_records(hmm, T, start_record)
     check_threads(threads)  # the forward-backward kernels are single-thread
     if use_fused(method, n, T):
-        return fused(hmm, obs, pi, end, used, blk, do_viterbi=False, path=p_arr, level=level, marginals=marginals)[1]
-    return checkpointed(hmm, obs, pi, end, used, blk, p_arr, level, marginals)
+        return fused(
+            hmm, obs, pi, end, used, step_block, do_viterbi=False, path=p_arr, level=level, marginals=marginals
+        )[1]
+    return checkpointed(hmm, obs, pi, end, used, step_block, p_arr, level, marginals)

@@ -376,7 +376,7 @@ def _decode(
     :func:`viterbi` then :func:`forward_backward` (``method``: :class:`LocalizeOptions`); ``dense``:
     with the dense marginals."""
     n = hmm.n
-    used, block = log_records(hmm, obs.size, record)
+    used, step_block = log_records(hmm, obs.size, record)
     if use_fused(method, n, int(obs.size)):
         fused_path, post = fused(
             hmm,
@@ -384,7 +384,7 @@ def _decode(
             check_start(start, n),  # normalised once more, as viterbi() does: the same bits
             check_end(end_log, n),
             used,
-            block,
+            step_block,
             do_viterbi=True,
             path=None,
             level=level,

@@ -23,10 +23,8 @@ Two memory layouts of the same sweeps (``method=``, the same numbers bit for bit
     :func:`~driftloc.hmm.viterbi` (``T N`` bytes of back-pointers, parallel for large chains)
     first.
 
-One set of kernels serves both layouts: separate checkpointed kernels (by destination forward,
-by source backward, serial and parallel builds) were slower in every case measured, the parallel
-builds included (the commit that removed them has the numbers; bench/localize.py ``--large``
-measures a large grid).
+One set of kernels serves both layouts (bench/localize.py ``--large`` measures them on a large
+grid).
 """
 
 from __future__ import annotations
@@ -73,7 +71,7 @@ def fused(
     pi: NDArray[np.float64],
     end: NDArray[np.float64] | None,
     used: list[int],
-    blk: NDArray[np.int64],
+    step_block: NDArray[np.int64],
     *,
     do_viterbi: bool,
     path: NDArray[np.int64] | None,
@@ -89,7 +87,7 @@ def fused(
     across calls, no per-step Python.
 
     ``obs`` ``(T,)``, ``pi`` ``(N,)`` checked and normalised, ``end`` ``(N,)`` end-fix
-    log-weights or None, ``used``/``blk`` the records of the log
+    log-weights or None, ``used``/``step_block`` the records of the log
     (:func:`~driftloc.hmm.structures.log_records`)."""
     n, T = hmm.n, int(obs.size)
     plan = hmm.fused_plan(used)
@@ -99,11 +97,11 @@ def fused(
     alphas = np.zeros((T + 1, n), dtype=np.float64) if marginals else ws.alphas
     alphas[0] = pi
     scales = np.empty(T, dtype=np.float64)
-    fdead, low = _forward(hmm, plan, obs, blk, alphas, win, scales, ws.act)
-    vit = RestrictedViterbi(hmm, obs, pi, end, blk, plan, alphas, ws) if do_viterbi else None
+    fdead, low = _forward(hmm, plan, obs, step_block, alphas, win, scales, ws.act)
+    best_path = RestrictedViterbi(hmm, obs, pi, end, step_block, plan, alphas, ws) if do_viterbi else None
     if fdead >= 0:
-        if vit is not None:  # the Viterbi's error comes first (as viterbi() before forward_backward())
-            vit.run(0.0)
+        if best_path is not None:  # the Viterbi's error comes first (as viterbi() before forward_backward())
+            best_path.run(0.0)
         raise impossible(obs, int(fdead))
     lo, hi = win[T]
     alpha_T = np.zeros(n, dtype=np.float64)  # the row holds stale values outside its window
@@ -113,12 +111,12 @@ def fused(
     log_lik = float(np.sum(np.log(scales)) + log_c_end)
     ws.beta[T % 2] = beta_T
     summ = Summaries(T + 1, hmm.chain.grid, level)
-    ok = _backward(hmm, plan, obs, blk, scales, alphas, win, ws.beta, summ.outputs())
+    ok = _backward(hmm, plan, obs, step_block, scales, alphas, win, ws.beta, summ.outputs())
     final = alpha_T
     final[lo:hi] = alphas[T, lo:hi]
     vres = None
-    if vit is not None:  # alphas now holds the marginals
-        vres = vit.best(log_lik, win, ok, float(low))
+    if best_path is not None:  # alphas now holds the marginals
+        vres = best_path.best(log_lik, win, ok, float(low))
         path = vres.path
     if path is not None:
         summ.path_prob = path_marginals(alphas, win, path)
@@ -132,7 +130,7 @@ def checkpointed(
     pi: NDArray[np.float64],
     end: NDArray[np.float64] | None,
     used: list[int],
-    blk: NDArray[np.int64],
+    step_block: NDArray[np.int64],
     path: NDArray[np.int64] | None,
     level: float,
     marginals: bool,
@@ -156,7 +154,7 @@ def checkpointed(
         s, e = starts[k], min(starts[k] + K, T)
         rows[0] = store[k]
         first = win[s].copy()
-        dead, _ = _forward(hmm, plan, obs[s:e], blk[s:e], rows[: e - s + 1], win[s : e + 1], scales[s:e], act)
+        dead, _ = _forward(hmm, plan, obs[s:e], step_block[s:e], rows[: e - s + 1], win[s : e + 1], scales[s:e], act)
         if s > 0:  # the kernel marks its first row's window [0, N): the true one (the block before's
             # last) keeps the backward sweep and the summaries of that row inside it
             win[s] = first
@@ -186,7 +184,7 @@ def checkpointed(
             forward(k)
             beta[m % 2] = beta[0]  # beta_e, left in row 0 by the block after (a no-op for even m)
         sl = slice(s, e + 1)
-        _backward(hmm, plan, obs[s:e], blk[s:e], scales[s:e], rows[: m + 1], win[sl], beta, summ.outputs(sl))
+        _backward(hmm, plan, obs[s:e], step_block[s:e], scales[s:e], rows[: m + 1], win[sl], beta, summ.outputs(sl))
         # row m (step e) is summarised again here, with the same bits as by the block after
         if final.size == 0:
             final = rows[m].copy()
@@ -203,7 +201,7 @@ def _forward(
     hmm: CompassHMM,
     plan: FusedPlan,
     obs: NDArray[np.int8],
-    blk: NDArray[np.int64],
+    step_block: NDArray[np.int64],
     rows: NDArray[np.float64],
     win: NDArray[np.int64],
     scales: NDArray[np.float64],
@@ -212,7 +210,7 @@ def _forward(
     """:func:`~driftloc.hmm.kernels.forward_backward.push_forward` of ``len(obs)`` steps from
     ``rows[0]`` over the plan's structures."""
     return push_forward(
-        obs, blk, plan.ptr, plan.code, plan.p, hmm.Qt, plan.w, plan.ptr_d, plan.code_d, plan.w_d, rows, win, scales,
+        obs, step_block, plan.ptr, plan.code, plan.p, hmm.Qt, plan.w, plan.ptr_d, plan.code_d, plan.w_d, rows, win, scales,
         act, plan.halo,
     )  # fmt: skip
 
@@ -221,7 +219,7 @@ def _backward(
     hmm: CompassHMM,
     plan: FusedPlan,
     obs: NDArray[np.int8],
-    blk: NDArray[np.int64],
+    step_block: NDArray[np.int64],
     scales: NDArray[np.float64],
     rows: NDArray[np.float64],
     win: NDArray[np.int64],
@@ -231,7 +229,9 @@ def _backward(
     """:func:`~driftloc.hmm.kernels.forward_backward.backward_summaries` of ``len(obs)`` steps
     over the plan's structures, into the summary arrays ``outputs``."""
     return bool(
-        backward_summaries(obs, blk, plan.ptr, plan.code, plan.p, hmm.Qt, plan.w, scales, rows, win, beta, *outputs)
+        backward_summaries(
+            obs, step_block, plan.ptr, plan.code, plan.p, hmm.Qt, plan.w, scales, rows, win, beta, *outputs
+        )
     )
 
 

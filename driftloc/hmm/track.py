@@ -145,32 +145,34 @@ class Track:
         aligned with the coordinates, times as ISO 8601 UTC strings in ``datetimes`` as in OGC
         Moving Features)."""
         coords = [[float(a), float(b)] for a, b in zip(self.lon, self.lat, strict=True)]
-        cred, reg, out, dec = self.credible, self.regions, self.outside, self.declination
+        credible, regions, outside, declination = self.credible, self.regions, self.outside, self.declination
         props: dict[str, Any] = {
             "log_id": self.log_id,
             "datetimes": [_iso(t) for t in self.times],
             "cells": [int(c) for c in self.cells],
             "posterior": [float(p) for p in self.posterior],
-            "credible_level": float(cred.level),
-            "credible_area_km2": [float(a) for a in cred.area_km2],
-            "credible_cells": [int(c) for c in cred.n_cells],
+            "credible_level": float(credible.level),
+            "credible_area_km2": [float(a) for a in credible.area_km2],
+            "credible_cells": [int(c) for c in credible.n_cells],
             "log_probability": float(self.log_probability),
             "log_likelihood": float(self.log_likelihood),
-            "regions": None if reg is None or reg.labels is None else list(reg.labels),
-            "final_region": None if reg is None else reg.final,
-            "absorption": None if reg is None or reg.absorption is None else [float(a) for a in reg.absorption],
-            "attractors": None if reg is None else list(reg.attractors),
+            "regions": None if regions is None or regions.labels is None else list(regions.labels),
+            "final_region": None if regions is None else regions.final,
+            "absorption": None
+            if regions is None or regions.absorption is None
+            else [float(a) for a in regions.absorption],
+            "attractors": None if regions is None else list(regions.attractors),
             "warnings": list(self.warnings),
-            "declination_deg": None if dec is None else dec.deg,
-            "wmm_model": None if dec is None else dec.model,
+            "declination_deg": None if declination is None else declination.deg,
+            "wmm_model": None if declination is None else declination.model,
             "end_p_value": None if self.end_fix is None else self.end_fix.p_value,
-            "outside": [False] * self.n_points if out is None else [bool(o) for o in out.mask],
-            "left_domain_at": None if out is None or out.left_at is None else _iso(out.left_at),
-            "outside_probability": 0.0 if out is None else float(out.probability),
+            "outside": [False] * self.n_points if outside is None else [bool(o) for o in outside.mask],
+            "left_domain_at": None if outside is None or outside.left_at is None else _iso(outside.left_at),
+            "outside_probability": 0.0 if outside is None else float(outside.probability),
             "validity": None if self.validity is None else self.validity.to_dict(),
         }
-        if cred.cells is not None:
-            props["credible_region_cells"] = [[int(c) for c in r] for r in cred.cells]
+        if credible.cells is not None:
+            props["credible_region_cells"] = [[int(c) for c in r] for r in credible.cells]
         return {"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords}, "properties": props}
 
 

@@ -595,8 +595,11 @@ def _metastable_columns(at: RegionAt | None) -> dict[str, object]:
 
 def _declination_columns(track: Track) -> dict[str, object]:
     """The declination applied to the log's readings and its World Magnetic Model release."""
-    dec = track.declination
-    return {"declination_deg": None if dec is None else dec.deg, "wmm_model": None if dec is None else dec.model}
+    applied = track.declination
+    return {
+        "declination_deg": None if applied is None else applied.deg,
+        "wmm_model": None if applied is None else applied.model,
+    }
 
 
 def edge_and_validity_columns(track: Track) -> dict[str, object]:
