@@ -9,9 +9,9 @@ Usage::
 
 The model is the sample's first record (``driftloc/data/WCOFS_subset.nc``, dt = 12 h, 1,764 water
 cells) with a :class:`~driftloc.hmm.CompassHMM` built once and reused, as the service does; the
-logs are ``driftloc.simulate.simulate_chain`` drifters of ``--steps`` readings from random cells,
-with the attractor groups (region labels, absorption) as in the service. Cases, each measured
-over the same logs after a warm-up:
+logs are ``driftloc.simulate.simulate_chain`` drifters of ``--steps`` readings from random cells
+(that stay in the domain), with the attractor groups (region labels, absorption) as in the
+service. Cases, each measured over the same logs after a warm-up:
 
 * ``localize``: the default (``method="auto"``: the fused single-thread passes on this model);
 * ``checkpointed``: ``method="checkpointed"`` (blocked Viterbi, then checkpointed
@@ -70,6 +70,7 @@ import numpy as np
 
 from driftloc.analysis import Groups, analyze
 from driftloc.cellmap import Chain, build_chain
+from driftloc.errors import LeftDomainError
 from driftloc.fields import double_gyre
 from driftloc.hmm import CompassHMM, LocalizeOptions, forward_backward, localize, start_distribution, viterbi
 from driftloc.log import CompassLog
@@ -90,8 +91,16 @@ def sample_model() -> tuple[Any, Groups, CompassHMM]:
 
 
 def make_logs(chain: Any, n: int, steps: int, seed: int) -> list[CompassLog]:
+    """``n`` logs of ``steps`` readings from random cells (a start whose drifter leaves the domain
+    through an open edge is drawn again)."""
     rng = np.random.default_rng(seed)
-    return [simulate_chain(chain, int(rng.integers(chain.n)), steps, rng).to_log(f"bench-{i}") for i in range(n)]
+    logs: list[CompassLog] = []
+    while len(logs) < n:
+        try:
+            logs.append(simulate_chain(chain, int(rng.integers(chain.n)), steps, rng).to_log(f"bench-{len(logs)}"))
+        except LeftDomainError:
+            continue
+    return logs
 
 
 def heading_logs(logs: list[CompassLog], dt: float, seed: int, north: str) -> list[CompassLog]:
