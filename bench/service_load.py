@@ -44,7 +44,9 @@ Prints one line per database, then as its LAST line one JSON object::
                 "uploads", "clients", "workers", "seconds", "client_cpu_ms_per_upload",
                 "connections_per_worker", "localize_per_s", "localize_all_cpus_per_s",
                 "ratio_vs_localize", "steps", "connection_per_upload",
-                "server_cpu_ms_target", "server_cpu_within_target"
+                "server_cpu_ms_target", "server_cpu_within_target", "localize_cpu_ms",
+                "server_cpu_vs_localize", "server_cpu_vs_localize_target",
+                "server_cpu_vs_localize_within_target"
                 [, PostgreSQL: "database_cpu_ms_per_upload"]
                 [, soak: "soak_s", "error_rate", "rss_mb_start", "rss_mb_warm", "rss_mb_end",
                    "rss_mb_max", "rss_growth_mb", "rss_slope_mb_per_min", "rss_samples"]
@@ -54,6 +56,12 @@ Prints one line per database, then as its LAST line one JSON object::
                    "honest_within_target", "alone" {"uploads_per_s", "p50_ms", "p99_ms", "errors",
                    "uploads", "seconds"}, "honest_p50_vs_alone", "honest_p99_vs_alone"]},
      "postgresql": {...}}
+
+``localize_cpu_ms``: the CPU time (ms) of one localization of the same logs as the service
+runs it (:func:`service.ingest.pipeline.localize_loaded`), in one thread of this process just
+before the run; ``server_cpu_vs_localize``: the server's CPU time per upload over it, what an
+upload costs beyond its localization (a CPU-time ratio of one run: unlike the rates below it does
+not move with the machine's other load); goal ``server_cpu_vs_localize_target`` (1.3).
 
 ``connections_per_worker``: the client connections each server worker held, sampled every
 0.5 s during the run (mean, busiest worker first). ``localize_per_s`` and
@@ -93,7 +101,6 @@ import aiohttp
 import numpy as np
 
 from driftloc.errors import LeftDomainError
-from driftloc.hmm import localize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, for its misbehaving client
 import misbehaving  # noqa: E402
@@ -112,6 +119,8 @@ DRIFTERS = 50
 STEPS = 100
 #: the goal for the server's CPU time per 100-step upload on the sample model (ms)
 SERVER_CPU_MS_TARGET = 6.0
+#: the goal for the server's CPU time per upload over one localization's (issue 21)
+SERVER_CPU_VS_LOCALIZE_TARGET = 1.3
 #: the goal for the honest uploads' p99 (ms) in a soak beside the misbehaving client (issue 17)
 HONEST_P99_TARGET_MS = 250.0
 #: the server's body limit in the benchmark (the service's default)
@@ -142,32 +151,39 @@ def simulate(model_dir: Path, n: int, seed: int = 0) -> list[dict[str, Any]]:
     return docs
 
 
-def localize_rates(model_dir: Path, docs: list[dict[str, Any]], seconds: float = 1.0) -> tuple[float, float]:
-    """Localizations per second of the logs ``docs`` on the model in ``model_dir`` (prepared
-    as the service prepares it) in one thread of this process, and in as many threads as
-    there are CPUs (the kernels release the GIL): how fast the machine is right now. The
-    cores of a shared VM change speed with what the host runs (here by up to 1.7x, with no
-    steal time reported), so a run's uploads/s is best read against figures taken just before
-    it."""
+def localize_rates(
+    model_dir: Path, docs: list[dict[str, Any]], seconds: float = 1.0
+) -> tuple[float, float, float]:
+    """Localizations per second of the logs ``docs`` on the model in ``model_dir``, prepared and
+    localized as the service does it (:func:`service.ingest.pipeline.localize_loaded`), in one
+    thread of this process and in as many threads as there are CPUs (the kernels release the
+    GIL): how fast the machine is right now; and the CPU milliseconds of one localization in
+    the one thread. The cores of a shared VM change speed with what the host runs (here by up
+    to 1.7x, with no steal time reported), so a run's uploads/s is best read against figures
+    taken just before it, and its server CPU time against the localization's."""
     from concurrent.futures import ThreadPoolExecutor
 
     from driftloc.log import CompassLog
     from driftloc.model import load_model
+    from service.ingest.pipeline import IngestOptions, localize_loaded
     from service.storage.modelcache import prepare
 
     loaded = prepare(load_model(model_dir))
     logs = [CompassLog.model_validate(doc) for doc in docs[:50]]
+    options = IngestOptions()
 
-    def rate(offset: int) -> float:
-        calls, t0 = 0, time.perf_counter()
+    def rate(offset: int) -> tuple[float, float]:
+        calls, t0, cpu0 = 0, time.perf_counter(), time.thread_time()
         while (elapsed := time.perf_counter() - t0) < seconds:
-            localize(loaded.hmm, logs[(offset + calls) % len(logs)], groups=loaded.model.groups)
+            localize_loaded(loaded, logs[(offset + calls) % len(logs)], options)
             calls += 1
-        return calls / elapsed
+        return calls / elapsed, 1000 * (time.thread_time() - cpu0) / calls
 
     cpus = len(os.sched_getaffinity(0))
+    rate(0)  # warm: the kernels and the model's tables
+    one, cpu_ms = rate(0)
     with ThreadPoolExecutor(cpus) as pool:
-        return rate(0), sum(pool.map(rate, range(0, 7 * cpus, 7)))
+        return one, sum(r for r, _ in pool.map(rate, range(0, 7 * cpus, 7))), cpu_ms
 
 
 class ConnectionSampler:
@@ -397,7 +413,7 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
         scratch_database(server_url, Path(tmp)) as url,
     ):
         keys = prepare(url, model_dir)
-        one, every = localize_rates(model_dir, docs)
+        one, every, localize_ms = localize_rates(model_dir, docs)
         env = {
             **os.environ,
             "DRIFTLOC_DATABASE_URL": url,
@@ -438,6 +454,10 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
         ratio_vs_localize=round(result["uploads_per_s"] / every, 2),
         steps=STEPS, connection_per_upload=True, server_cpu_ms_target=SERVER_CPU_MS_TARGET,
         server_cpu_within_target=server_ms <= SERVER_CPU_MS_TARGET and result["errors"] == 0,
+        localize_cpu_ms=round(localize_ms, 2), server_cpu_vs_localize=round(server_ms / localize_ms, 2),
+        server_cpu_vs_localize_target=SERVER_CPU_VS_LOCALIZE_TARGET,
+        server_cpu_vs_localize_within_target=server_ms <= SERVER_CPU_VS_LOCALIZE_TARGET * localize_ms
+        and result["errors"] == 0,
     )
     return result
 
@@ -448,7 +468,10 @@ def describe(kind: str, r: dict[str, Any], args: argparse.Namespace) -> str:
         f"(goal <= {r['server_cpu_ms_target']:g} ms: {'met' if r['server_cpu_within_target'] else 'missed'}); "
         f"{r['uploads']} uploads in {r['seconds']} s, {r['uploads_per_s']} uploads/s, "
         f"p50 {r['p50_ms']} ms, p99 {r['p99_ms']} ms, {r['errors']} errors ({r['clients']} clients, a connection "
-        f"per upload, {r['workers']} workers); client CPU {r['client_cpu_ms_per_upload']} ms per upload"
+        f"per upload, {r['workers']} workers); client CPU {r['client_cpu_ms_per_upload']} ms per upload; "
+        f"one localization {r['localize_cpu_ms']} ms of CPU, the upload {r['server_cpu_vs_localize']}x that "
+        f"(goal <= {r['server_cpu_vs_localize_target']:g}x: "
+        f"{'met' if r['server_cpu_vs_localize_within_target'] else 'missed'})"
     )
     if "database_cpu_ms_per_upload" in r:
         line += f", database {r['database_cpu_ms_per_upload']} ms"

@@ -463,7 +463,7 @@ def process_log(
         record = match
         check_work(record, compass_log, options.max_work)
         loaded = registry.load(record)
-        track = _localize(loaded, compass_log, options)
+        track = localize_loaded(loaded, compass_log, options)
         return _store_track(session, row, token, record, loaded, track)
     except (NoMatchingModel, LogRejected) as exc:
         session.rollback()
@@ -493,7 +493,10 @@ def check_work(record: ModelRecord, compass_log: CompassLog, max_work: int | Non
 _numba_threads = threading.local()
 
 
-def _localize(loaded: LoadedModel, compass_log: CompassLog, options: IngestOptions) -> Track:
+def localize_loaded(loaded: LoadedModel, compass_log: CompassLog, options: IngestOptions) -> Track:
+    """The track of ``compass_log`` on the cached model ``loaded``, as every upload localizes it
+    (its metastable regions, the options' fix and validity rules, within the localization
+    slots); :class:`LogRejected` when the model refuses the log."""
     threads = min(options.numba_threads, numba.config.NUMBA_NUM_THREADS)
     if getattr(_numba_threads, "n", None) != threads:
         numba.set_num_threads(threads)  # for this thread

@@ -152,14 +152,14 @@ async def test_postgres_stopping_mid_upload_is_a_503_to_retry_and_the_retry_succ
     import service.ingest.pipeline as ingest
 
     reached, go_on = threading.Event(), threading.Event()
-    real_localize = ingest._localize
+    real_localize = ingest.localize_loaded
 
     def held(*args, **kwargs):  # the log is stored; stop here until the database is gone
         reached.set()
         assert go_on.wait(60)
         return real_localize(*args, **kwargs)
 
-    monkeypatch.setattr(ingest, "_localize", held)
+    monkeypatch.setattr(ingest, "localize_loaded", held)
     log = make_log(400, steps=30)
     drifter_id = "pg-fault"
     try:
@@ -180,7 +180,7 @@ async def test_postgres_stopping_mid_upload_is_a_503_to_retry_and_the_retry_succ
             assert r.headers["retry-after"] == "1" and r.json()["type"].endswith("database-unavailable")
 
             await anyio.to_thread.run_sync(cluster.start)
-            monkeypatch.setattr(ingest, "_localize", real_localize)
+            monkeypatch.setattr(ingest, "localize_loaded", real_localize)
             # nothing half-written: the log as received (to be processed), no track, no region
             assert stored(sessions, drifter_id) == {
                 "logs": [LogStatus.received],
@@ -210,7 +210,7 @@ from service.settings import Settings
 
 url, model_dir, drifter_id, key = sys.argv[1:5]
 services = make_services(Settings(database_url=url, model_dir=model_dir, lease_s=0.5, _env_file=None))
-ingest._localize = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)  # after the log is stored
+ingest.localize_loaded = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)  # after the log is stored
 with services.sessions() as session:
     ingest.ingest_upload(session, services.registry, drifter_id, sys.stdin.buffer.read(), max_steps=1000,
                          api_key=key, options=services.ingest_options)
