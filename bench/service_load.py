@@ -123,6 +123,9 @@ SERVER_CPU_MS_TARGET = 6.0
 SERVER_CPU_VS_LOCALIZE_TARGET = 1.3
 #: the goal for the honest uploads' p99 (ms) in a soak beside the misbehaving client (issue 17)
 HONEST_P99_TARGET_MS = 250.0
+#: seconds each server may take to answer /readyz (workers load the model and its kernels at
+#: start, for minutes when other processes load the machine)
+READY_TIMEOUT_S = 300.0
 #: the server's body limit in the benchmark (the service's default)
 MAX_BODY_BYTES = 2_000_000
 #: ``serve`` workers per database unless ``--workers`` says: SQLite is served by one process
@@ -421,7 +424,7 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
             "DRIFTLOC_BOOTSTRAP_SAMPLE": "false",
             "DRIFTLOC_BOOTSTRAP_ADMIN_KEY": "false",
         }
-        with running_service(env, workers=workers) as service:
+        with running_service(env, workers=workers, timeout_s=READY_TIMEOUT_S) as service:
             assert urlsplit(service.base_url).hostname == "127.0.0.1"  # loopback only
             # not counted: connection set-up and each worker's first requests
             asyncio.run(load(service.base_url, uploads(docs[: args.clients]), keys, args.clients, 30.0))
