@@ -6,7 +6,6 @@ upload."""
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import threading
@@ -17,7 +16,7 @@ from anyio import CapacityLimiter
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.access import Principal
+from service.access import UPLOAD_ROLES, Principal, authorize, missing_key
 from service.errors import LogInProgress
 from service.ingest.pipeline import (
     IngestOptions,
@@ -33,6 +32,12 @@ from service.storage.logs import get_log_row
 from service.storage.modelcache import ModelCache
 from service.storage.registry import ModelRegistry
 from service.storage.rejected import get_rejected
+
+
+#: the first pause (s) before looking again at a log another request is processing; it doubles
+#: with each look, up to :data:`LOOK_AGAIN_MAX_S`
+LOOK_AGAIN_S = 0.01
+LOOK_AGAIN_MAX_S = 0.2
 
 
 @dataclass(eq=False)
@@ -82,68 +87,71 @@ class Services:
     #: the HTTP uploads in progress, for their byte-identical duplicates (:meth:`upload_async`)
     twins: _Twins = field(default_factory=_Twins)
 
+    def authenticate(self, api_key: str | None) -> Principal:
+        """The caller of an upload that carried ``api_key`` (zenoh: its attachment or envelope),
+        through the cached :class:`~service.storage.keys.KeyStore`;
+        :class:`~service.errors.Unauthorized` without a valid key. Blocking on a cache miss."""
+        if not api_key:
+            raise missing_key()
+        return self.keys.authenticate(api_key)
+
     def upload(
-        self,
-        drifter_id: str,
-        raw: bytes,
-        *,
-        principal: Principal | None = None,
-        api_key: str | None = None,
-        options: IngestOptions | None = None,
+        self, drifter_id: str, raw: bytes, *, principal: Principal | None = None, api_key: str | None = None
     ) -> IngestResult:
         """:func:`service.ingest.pipeline.ingest_upload` with this process's registry, limits and
-        options, in a session pinned to one connection: what every gateway calls (HTTP with the
-        caller its middleware authenticated, zenoh with the key the upload carried, looked up
-        through the same cached :class:`~service.storage.keys.KeyStore`). Blocking: call it in
-        a worker thread."""
-        if principal is None and api_key:
-            principal = self.keys.authenticate(api_key)  # cached; a read, not in the upload's transactions
+        options, in a session pinned to one connection: one try, answering at once
+        (:class:`~service.errors.LogInProgress` while another request processes the same log;
+        :meth:`upload_async` waits). The caller is ``principal``, or the owner of ``api_key``.
+        Blocking: call it in a worker thread."""
+        if principal is None:
+            principal = self.authenticate(api_key)  # cached; a read, not in the upload's transactions
         with pinned_session(self.sessions) as session:
             return ingest_upload(
                 session, self.registry, drifter_id, raw, max_steps=self.settings.max_log_steps,
-                options=options or self.ingest_options, principal=principal, api_key=api_key,
+                options=self.ingest_options, principal=principal,
             )
 
-    async def upload_async(self, drifter_id: str, raw: bytes, *, principal: Principal | None = None) -> IngestResult:
-        """:meth:`upload` in an ingest thread (bounded by :attr:`limiter`), except that a
-        duplicate waits for its twin on the event loop, holding no ingest thread, no database
-        connection and no write lock: a byte-identical copy of an upload this process is
-        handling gets the twin's answer once it is stored (:class:`_Twins`); any other
-        duplicate (other bytes, or its twin in another process) tries in a thread, each try
-        answering at once, and waits asynchronously between tries, up to ``inflight_wait_s``."""
+    async def upload_async(self, drifter_id: str, raw: bytes, *, principal: Principal) -> IngestResult:
+        """:meth:`upload` by ``principal`` in an ingest thread (bounded by :attr:`limiter`): what
+        every gateway calls (HTTP on its event loop, zenoh through a portal to one). A duplicate
+        waits on the event loop, holding no ingest thread, no database connection and no write
+        lock: a byte-identical copy of an upload this process is handling gets the twin's answer
+        once it is stored (:class:`_Twins`); any other duplicate (other bytes, or its twin in
+        another process) looks again after a pause (:meth:`_upload_waiting`). Either wait lasts
+        at most ``inflight_wait_s``."""
+        authorize(principal, UPLOAD_ROLES, drifter_id=drifter_id)  # before a twin's answer is shared
         key = (drifter_id, hashlib.sha256(raw).digest())
         twin = self.twins.get(key)
         if twin is not None:
-            with anyio.move_on_after(self.ingest_options.inflight_wait_s):
+            with anyio.move_on_after(self.settings.inflight_wait_s):
                 await twin.done.wait()
             if twin.result is not None:
                 return IngestResult(twin.result.log, replayed=True)  # what the stored log replays
             # the twin failed, or still runs: the stored outcome answers, as for any duplicate
-            return await self._upload_retrying(drifter_id, raw, principal)
+            return await self._upload_waiting(drifter_id, raw, principal)
         twin = self.twins.lead(key)
         try:
-            twin.result = await self._upload_retrying(drifter_id, raw, principal)
+            twin.result = await self._upload_waiting(drifter_id, raw, principal)
             return twin.result
         finally:
             self.twins.release(key)
 
-    async def _upload_retrying(self, drifter_id: str, raw: bytes, principal: Principal | None) -> IngestResult:
-        """:meth:`upload` in an ingest thread, tried again after an asynchronous wait while its
-        log is being processed by another request (at most ``inflight_wait_s``)."""
-        no_wait = dataclasses.replace(self.ingest_options, inflight_wait_s=0.0)
-        deadline = anyio.current_time() + self.ingest_options.inflight_wait_s
-        delay = self.ingest_options.poll_s
+    async def _upload_waiting(self, drifter_id: str, raw: bytes, principal: Principal) -> IngestResult:
+        """The one wait for a log another request is processing: :meth:`upload` in an ingest
+        thread, tried again after an asynchronous pause (from :data:`LOOK_AGAIN_S`, doubling up to
+        :data:`LOOK_AGAIN_MAX_S`) while it answers :class:`~service.errors.LogInProgress`, for at
+        most ``inflight_wait_s`` (then that 409 with ``Retry-After``)."""
+        deadline = anyio.current_time() + self.settings.inflight_wait_s
+        delay = LOOK_AGAIN_S
+        attempt = functools.partial(self.upload, drifter_id, raw, principal=principal)
         while True:
             try:
-                return await anyio.to_thread.run_sync(
-                    functools.partial(self.upload, drifter_id, raw, principal=principal, options=no_wait),
-                    limiter=self.limiter,
-                )
+                return await anyio.to_thread.run_sync(attempt, limiter=self.limiter)
             except LogInProgress:
-                if anyio.current_time() >= deadline:
+                if anyio.current_time() + delay > deadline:
                     raise
             await anyio.sleep(delay)
-            delay = min(2 * delay, 0.2)
+            delay = min(2 * delay, LOOK_AGAIN_MAX_S)
 
     def reprocess_rejected(self, rejected_id: int) -> IngestResult:
         """:func:`service.ingest.pipeline.reprocess_rejected` of a kept rejected upload (blocking)."""
@@ -175,8 +183,7 @@ def make_services(settings: Settings) -> Services:
         registry=ModelRegistry(settings.model_dir, ModelCache(settings.model_cache_size)),
         limiter=anyio.CapacityLimiter(settings.localize_threads),
         ingest_options=IngestOptions(
-            lease_s=settings.lease_s, inflight_wait_s=settings.inflight_wait_s,
-            numba_threads=settings.numba_threads, max_future_s=settings.max_future_s,
+            lease_s=settings.lease_s, numba_threads=settings.numba_threads, max_future_s=settings.max_future_s,
             max_attempts=settings.max_log_attempts, max_work=settings.max_work_cell_steps, validity=settings.validity,
             localize_slots=threading.BoundedSemaphore(settings.localize_slots),
             strict_fixes=settings.strict_fixes,

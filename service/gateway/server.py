@@ -10,16 +10,20 @@
 * a liveliness token ``driftloc/gateways/{gateway_id}`` says the gateway is up.
 
 Zenoh calls the callbacks on its own threads: they only hand the work to a thread pool (bounded:
-beyond ``max_pending`` uploads at once the answer is 503) and return. Every query is answered, ok
-or error, whatever goes wrong; a malformed payload never reaches further than an error reply.
+beyond ``max_pending`` uploads at once the answer is 503) and return. A pool thread authenticates
+the upload and runs :meth:`~service.services.Services.upload_async` on the gateway's event loop
+(an anyio blocking portal), as HTTP does: a duplicate of a log in progress waits there, holding
+no ingest thread. Every query is answered, ok or error, whatever goes wrong; a malformed payload
+never reaches further than an error reply.
 
 The API key (issue 6) travels as the attachment (the key, optionally after ``Bearer``) or in an
-envelope payload ``{"api_key": ..., "log": {...}}``; it is handed to
-:func:`service.ingest.pipeline.ingest_upload`.
+envelope payload ``{"api_key": ..., "log": {...}}``; it is authenticated
+(:meth:`~service.services.Services.authenticate`) before anything else happens to the upload.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -30,6 +34,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import zenoh
+from anyio.from_thread import BlockingPortal, start_blocking_portal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.exceptions import HTTPException
 
@@ -144,6 +149,8 @@ class Gateway:
         self._threads = threads or settings.localize_threads
         self._slots = threading.BoundedSemaphore(max_pending or settings.gateway_max_pending)
         self._pool: ThreadPoolExecutor | None = None
+        self._portal: BlockingPortal | None = None  #: the event loop the uploads wait on
+        self._portal_cm: Any = None
         self._declared: list[Any] = []  # keep every entity referenced for the session's life
         self._publish_every_s = settings.gateway_publish_interval_s
         self._stop = threading.Event()
@@ -152,6 +159,8 @@ class Gateway:
     # -- lifecycle ---------------------------------------------------------------------------
 
     def start(self) -> Gateway:
+        self._portal_cm = start_blocking_portal()
+        self._portal = self._portal_cm.__enter__()
         self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="gateway")
         self._declared = [
             self.session.declare_queryable(LOGS_KEY, self._on_query, complete=True),
@@ -176,6 +185,9 @@ class Gateway:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+        if self._portal_cm is not None:  # after the pool: no upload waits on its loop any more
+            self._portal_cm.__exit__(None, None, None)
+            self._portal_cm = self._portal = None
         if self._publisher is not None:  # after the pool: what it stored goes out first
             self._stop.set()
             self._publisher.join()
@@ -270,7 +282,10 @@ class Gateway:
         if len(payload) > limit:
             raise HTTPException(413, detail=f"request body larger than the limit of {limit} bytes")
         raw, api_key = split_upload(payload, attachment)
-        return self.services.upload(drifter_id, raw, api_key=api_key)
+        principal = self.services.authenticate(api_key)
+        if self._portal is None:
+            raise GatewayBusy("the gateway is not running")
+        return self._portal.call(functools.partial(self.services.upload_async, drifter_id, raw, principal=principal))
 
     def publish(self, out: LogOut) -> None:
         """Put one track summary on ``driftloc/tracks/{drifter_id}`` (raises if zenoh cannot)."""

@@ -18,8 +18,10 @@ upload in ``bench/service_load.py``, too little for a second code path.
 
 Idempotency: a second upload of the same ``(drifter_id, log_id)`` with the same content gets the
 stored result (``done``) or the stored problem (``failed``); an ``unmatched`` log is matched again
-(a model may have been registered since); a log still being processed elsewhere is waited for,
-and one whose lease expired (its process died) is taken over. Other content under the same id is
+(a model may have been registered since); a log still being processed elsewhere is
+:class:`~service.errors.LogInProgress` at once (the gateways wait and look again:
+:meth:`service.services.Services.upload_async`), and one whose lease expired (its process died)
+is taken over. Other content under the same id is
 a :class:`~service.errors.LogConflict`. The lease is a random token: only its holder may write the
 result, so a log is processed into one stored result even under concurrent duplicates.
 
@@ -35,7 +37,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
-import time
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -88,8 +89,6 @@ class IngestOptions:
     """Timing of the idempotency protocol (see the module docstring) and the log limits."""
 
     lease_s: float = 60.0
-    inflight_wait_s: float = 20.0
-    poll_s: float = 0.01
     numba_threads: int = 1  #: threads of one localization (requests run in parallel anyway)
     #: bounds the localizations running at once in this process (``None``: no bound); the
     #: ingest threads waiting for a slot still do their database work in parallel
@@ -301,10 +300,8 @@ def _resume(
     retry_failed: bool = False,
 ) -> IngestResult:
     """A re-upload: replay the stored outcome, take over an abandoned or unmatched log, or
-    wait for the request processing it; with ``retry_failed`` a ``failed`` log is reopened (once)
-    and processed again."""
-    deadline = time.monotonic() + options.inflight_wait_s
-    delay = options.poll_s
+    :class:`LogInProgress` while another request holds it (one look: the caller decides whether
+    to wait); with ``retry_failed`` a ``failed`` log is reopened (once) and processed again."""
     while True:
         row = session.scalars(
             select(Log)
@@ -329,15 +326,12 @@ def _resume(
         token = claim(session, row, options.lease_s, options.max_attempts)
         if token is not None:
             return IngestResult(process_log(session, registry, row, compass_log, token, options=options), False)
-        if time.monotonic() >= deadline:
-            raise LogInProgress(
-                f"log {compass_log.log_id!r} of drifter {drifter_id!r} is being processed by "
-                "another request; retry shortly",
-                headers={"Retry-After": "1"},
-                log_url=log_path(drifter_id, compass_log.log_id),
-            )
-        time.sleep(delay)
-        delay = min(2 * delay, 0.2)
+        raise LogInProgress(
+            f"log {compass_log.log_id!r} of drifter {drifter_id!r} is being processed by "
+            "another request; retry shortly",
+            headers={"Retry-After": "1"},
+            log_url=log_path(drifter_id, compass_log.log_id),
+        )
 
 
 def reprocess_log(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import anyio
 import pytest
 from sqlalchemy import func, select, update
@@ -112,17 +114,50 @@ async def test_log_abandoned_by_a_dead_request_is_taken_over(app, client, drifte
     assert stored(app, drifter_id) == (1, 11)
 
 
-def test_log_held_by_a_live_request_is_waited_for_then_409(app, drifter_id, make_log):
+def test_log_held_by_a_live_request_is_in_progress_at_once_in_the_pipeline(app, drifter_id, make_log):
+    """The pipeline looks once and answers: the waiting is the gateways' (one wait, on the event
+    loop: :meth:`Services.upload_async`)."""
     from service.errors import LogInProgress
-    from service.ingest.pipeline import IngestOptions, ingest_log
+    from service.ingest.pipeline import ingest_log
 
     log = make_log(41, steps=10)
     _stuck(app, drifter_id, log, lease_s=60.0)
     services = app.state.services
+    t0 = time.monotonic()
     with services.sessions() as s, pytest.raises(LogInProgress) as info:
-        ingest_log(s, services.registry, drifter_id, log,
-                   options=IngestOptions(inflight_wait_s=0.1))
+        ingest_log(s, services.registry, drifter_id, log)
+    assert time.monotonic() - t0 < 2.0  # not services.settings.inflight_wait_s (10 s)
     assert info.value.headers["Retry-After"] == "1"
+    assert stored(app, drifter_id) == (1, 0)
+
+
+@pytest.mark.parametrize("wait_s", [0.3, 1.0])
+async def test_upload_of_a_log_held_by_a_live_request_waits_then_409(
+    own_app, api_keys, drifter_id, make_log, monkeypatch, wait_s
+):
+    import httpx
+
+    app = own_app(inflight_wait_s=wait_s)
+    log = make_log(42 + int(10 * wait_s), steps=10)
+    _stuck(app, drifter_id, log, lease_s=60.0)
+    looks = []
+    real = type(app.state.services).upload
+
+    def counting(self, *args, **kwargs):
+        looks.append(time.monotonic())
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(app.state.services), "upload", counting)
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t",
+                                 headers={"Authorization": f"Bearer {api_keys['admin']}"}) as c:
+        t0 = time.monotonic()
+        r = await c.post(f"/drifters/{drifter_id}/logs", json=log.model_dump(mode="json"))
+        waited = time.monotonic() - t0
+    assert r.status_code == 409, r.text
+    assert r.json()["type"].endswith("log-in-progress") and r.headers["Retry-After"] == "1"
+    assert wait_s * 0.7 <= waited < wait_s + 5.0
+    assert len(looks) >= 3  # it looked again, with pauses in between (not once, not busily)
+    assert len(looks) <= 2 + wait_s / 0.01
     assert stored(app, drifter_id) == (1, 0)
 
 

@@ -243,19 +243,19 @@ async def test_no_matching_model_is_an_error_reply_and_the_log_is_stored_unmatch
     assert (await client.get(problem["log_url"])).json()["status"] == "unmatched"
 
 
-async def test_api_key_from_the_attachment_or_the_envelope_reaches_ingest(
+async def test_api_key_from_the_attachment_or_the_envelope_is_authenticated(
     monkeypatch, drifter, drifter_id, make_log, drifter_key, key
 ):
-    import service.services as services_module
+    from service.services import Services
 
     seen: list[str | None] = []
-    real = services_module.ingest_upload
+    real = Services.authenticate
 
-    def spy(*args: Any, api_key: str | None = None, **kwargs: Any):
+    def spy(self: Services, api_key: str | None):
         seen.append(api_key)
-        return real(*args, api_key=api_key, **kwargs)
+        return real(self, api_key)
 
-    monkeypatch.setattr(services_module, "ingest_upload", spy)
+    monkeypatch.setattr(Services, "authenticate", spy)
     bare = make_log(97, steps=4).model_dump_json().encode()
     out = drifter.send(drifter_id, bare, api_key=f"Bearer {key}", timeout_s=WAIT_S)
     assert out.summary["status"] == "done"
