@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import logging
 import threading
 from dataclasses import dataclass, field
 
@@ -25,13 +26,15 @@ from service.ingest.pipeline import (
     reprocess_failed,
     reprocess_rejected,
 )
-from service.settings import Settings
+from service.settings import Settings, warn_deprecated
 from service.storage.engine import make_engine, make_read_sessionmaker, make_sessionmaker, pinned_session
 from service.storage.keys import KeyStore
 from service.storage.logs import get_log_row
 from service.storage.modelcache import ModelCache
 from service.storage.registry import ModelRegistry
 from service.storage.rejected import get_rejected
+
+log = logging.getLogger(__name__)
 
 
 #: the first pause (s) before looking again at a log another request is processing; it doubles
@@ -172,7 +175,9 @@ class Services:
 
 
 def make_services(settings: Settings) -> Services:
-    """The objects of one process for ``settings`` (a new engine and pool, an empty model cache)."""
+    """The objects of one process for ``settings`` (a new engine and pool, an empty model cache);
+    a deprecated setting among them is logged, once per process."""
+    warn_deprecated(settings, log)
     engine = make_engine(settings.database_url, pool_size=settings.db_pool_size)
     readers = make_read_sessionmaker(engine)
     return Services(
@@ -181,11 +186,11 @@ def make_services(settings: Settings) -> Services:
         sessions=make_sessionmaker(engine),
         readers=readers,
         registry=ModelRegistry(settings.model_dir, ModelCache(settings.model_cache_size)),
-        limiter=anyio.CapacityLimiter(settings.localize_threads),
+        limiter=anyio.CapacityLimiter(settings.concurrency),
         ingest_options=IngestOptions(
-            lease_s=settings.lease_s, numba_threads=settings.numba_threads, max_future_s=settings.max_future_s,
-            max_attempts=settings.max_log_attempts, max_work=settings.max_work_cell_steps, validity=settings.validity,
-            localize_slots=threading.BoundedSemaphore(settings.localize_slots),
+            lease_s=settings.lease_s, numba_threads=settings.numba_threads_per_localization,
+            max_future_s=settings.max_future_s, max_attempts=settings.max_log_attempts, max_work=settings.max_work_cell_steps, validity=settings.validity,
+            localize_slots=threading.BoundedSemaphore(settings.concurrency),
             strict_fixes=settings.strict_fixes,
         ),
         keys=KeyStore(readers, ttl_s=settings.api_key_cache_s, unknown_ttl_s=settings.unknown_key_cache_s),

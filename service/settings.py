@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 from collections.abc import Mapping
 from functools import lru_cache
@@ -59,16 +60,17 @@ class Settings(BaseSettings):
         "it is killed and restarted (loading a model and its compiled kernels at start-up holds the "
         "interpreter for seconds on a busy machine: uvicorn's 5 s restarted such workers in a loop)"
     )
-    localize_threads: int = Field(
-        4, ge=1, description="threads per process running ingest (Viterbi + database writes)"
-    )
     localize_concurrency: int | None = Field(
-        None, ge=1, description="localizations running at once per process; the other ingest "
-        "threads do their database work meanwhile (default: CPUs / workers, at least 1)"
+        None, ge=1, description="uploads one process localizes at once, each in an ingest thread (its "
+        "database work too); default: the CPUs this process may use shared among the workers, at least 1. "
+        "Each localization gets CPUs / (workers x this) numba threads, at least 1"
     )
-    numba_threads: int = Field(
-        1, ge=1, description="numba threads per localization (parallelism comes from "
-        "concurrent requests; raise it for very large models)"
+    localize_threads: int | None = Field(
+        None, ge=1, description="deprecated alias of localize_concurrency (read as it when that is not set)"
+    )
+    numba_threads: int | None = Field(
+        None, ge=1, description="deprecated: numba threads per localization, read as localize_concurrency = "
+        "CPUs / (workers x numba_threads) when neither localize_concurrency nor localize_threads is set"
     )
     db_pool_size: int = Field(8, ge=1, description="database connections kept per process")
     api_key_cache_s: float = Field(
@@ -262,13 +264,30 @@ class Settings(BaseSettings):
         return self.database_url.startswith("sqlite")
 
     @property
-    def localize_slots(self) -> int:
-        """:attr:`localize_concurrency`, or the CPUs this process may use shared among the
-        :attr:`workers` (at least 1): more localizations at once than cores only evict each
+    def cpus_per_worker(self) -> int:
+        """The CPUs this process may use shared among the :attr:`workers` (at least 1)."""
+        return max(1, len(os.sched_getaffinity(0)) // self.workers)
+
+    @property
+    def concurrency(self) -> int:
+        """Uploads this process localizes at once (its ingest threads and localization slots):
+        :attr:`localize_concurrency`, else its deprecated aliases (:data:`DEPRECATED_VARIABLES`),
+        else :attr:`cpus_per_worker`: more localizations at once than cores only evict each
         other's working set (about 3 MB for a 100-step log on the sample) from the CPU caches."""
         if self.localize_concurrency is not None:
             return self.localize_concurrency
-        return max(1, len(os.sched_getaffinity(0)) // self.workers)
+        if self.localize_threads is not None:
+            return self.localize_threads
+        if self.numba_threads is not None:
+            return max(1, self.cpus_per_worker // self.numba_threads)
+        return self.cpus_per_worker
+
+    @property
+    def numba_threads_per_localization(self) -> int:
+        """numba threads of one localization: the process's CPUs shared among its
+        :attr:`concurrency` localizations (at least 1; only the checkpointed method for large
+        models runs parallel kernels)."""
+        return max(1, self.cpus_per_worker // self.concurrency)
 
     @property
     def should_bootstrap(self) -> bool:
@@ -285,6 +304,33 @@ RETIRED_VARIABLES: dict[str, str] = {
     "DRIFTLOC_PIN_WORKERS": "workers are no longer pinned to CPUs",
     "DRIFTLOC_REBALANCE_CONNECTIONS": "connections are spread by the reverse proxy in front of the workers",
 }
+
+
+#: the settings read as another one's value (deprecated), by field: what they are read as
+DEPRECATED_VARIABLES: dict[str, str] = {
+    "localize_threads": "DRIFTLOC_LOCALIZE_THREADS is deprecated: it is read as DRIFTLOC_LOCALIZE_CONCURRENCY "
+    "(uploads localized at once per process, each in an ingest thread of its own); set that instead",
+    "numba_threads": "DRIFTLOC_NUMBA_THREADS is deprecated: it is read as DRIFTLOC_LOCALIZE_CONCURRENCY = "
+    "CPUs / (workers x DRIFTLOC_NUMBA_THREADS), which gives each localization that many numba threads; "
+    "set DRIFTLOC_LOCALIZE_CONCURRENCY instead",
+}
+
+
+def deprecated_variables(settings: Settings) -> list[str]:
+    """What each deprecated setting given to ``settings`` (environment, ``.env`` or keyword) is
+    read as, one sentence each."""
+    return [why for name, why in DEPRECATED_VARIABLES.items() if name in settings.model_fields_set]
+
+
+def warn_deprecated(settings: Settings, logger: logging.Logger) -> None:
+    """Log :func:`deprecated_variables` of ``settings`` as warnings, each once per process."""
+    for message in deprecated_variables(settings):
+        _warn_once(message, logger)
+
+
+@lru_cache(maxsize=None)
+def _warn_once(message: str, logger: logging.Logger) -> None:
+    logger.warning("%s (see docs/service.md#configuration)", message)
 
 
 def retired_variables(environ: Mapping[str, str] | None = None) -> list[str]:

@@ -146,7 +146,7 @@ class Gateway:
         self.services = services
         self.session = session
         self.gateway_id = gateway_id or settings.gateway_id or default_gateway_id()
-        self._threads = threads or settings.localize_threads
+        self._threads = threads or settings.concurrency
         self._slots = threading.BoundedSemaphore(max_pending or settings.gateway_max_pending)
         self._pool: ThreadPoolExecutor | None = None
         self._portal: BlockingPortal | None = None  #: the event loop the uploads wait on

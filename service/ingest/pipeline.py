@@ -89,9 +89,9 @@ class IngestOptions:
     """Timing of the idempotency protocol (see the module docstring) and the log limits."""
 
     lease_s: float = 60.0
-    numba_threads: int = 1  #: threads of one localization (requests run in parallel anyway)
-    #: bounds the localizations running at once in this process (``None``: no bound); the
-    #: ingest threads waiting for a slot still do their database work in parallel
+    numba_threads: int = 1  #: threads of one localization (``Settings.numba_threads_per_localization``)
+    #: bounds the localizations running at once in this process, whoever runs them (uploads, the
+    #: recovery sweep, reprocessing; ``None``: no bound): ``Settings.concurrency`` slots
     localize_slots: threading.Semaphore | None = field(default=None, compare=False)
     max_future_s: float | None = 3600.0  #: how far in the future a log may end (clock skew)
     #: refuse (422) a log whose track would carry warnings (``localize(strict=True)``)

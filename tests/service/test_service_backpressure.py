@@ -52,7 +52,7 @@ async def test_a_duplicate_waiting_on_its_twin_holds_no_ingest_thread(
     own_app, api_keys, drifter_id, make_log, blocking_localize
 ):
     release, started = blocking_localize
-    app = own_app(localize_threads=2, localize_concurrency=4, inflight_wait_s=20.0)
+    app = own_app(localize_concurrency=2, inflight_wait_s=20.0)
     slow = make_log(330, steps=6, log_id="slow-1").model_dump(mode="json")
     other = make_log(331, steps=6, log_id="quick-1").model_dump(mode="json")
     url = f"/drifters/{drifter_id}/logs"
@@ -80,7 +80,7 @@ async def test_requests_past_the_in_flight_bound_are_503_before_their_body(
     own_app, api_keys, drifter_id, make_log, blocking_localize
 ):
     release, started = blocking_localize
-    app = own_app(max_requests_in_flight=2, localize_threads=4, localize_concurrency=4)
+    app = own_app(max_requests_in_flight=2, localize_concurrency=4)
     url = f"/drifters/{drifter_id}/logs"
     async with _client(app, api_keys["admin"]) as c, anyio.create_task_group() as tg:
         codes = []
@@ -110,7 +110,7 @@ async def test_a_storm_of_copies_of_one_upload_costs_one_ingest(
     every copy gets the stored answer (``Idempotent-Replayed``). A copy with other bytes (the
     same log, formatted otherwise) goes through the database protocol and gets it too."""
     release, started = blocking_localize
-    app = own_app(localize_threads=2, localize_concurrency=4, inflight_wait_s=20.0)
+    app = own_app(localize_concurrency=2, inflight_wait_s=20.0)
     services = app.state.services
     calls: list[str] = []
     real_upload = type(services).upload
