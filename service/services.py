@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.access import UPLOAD_ROLES, Principal, authorize, missing_key
 from service.errors import LogInProgress
+from service.ingest.known import KnownDrifters
 from service.ingest.pipeline import (
     IngestOptions,
     IngestResult,
@@ -190,7 +191,7 @@ def make_services(settings: Settings) -> Services:
         ingest_options=IngestOptions(
             lease_s=settings.lease_s, numba_threads=settings.numba_threads_per_localization,
             max_future_s=settings.max_future_s, max_attempts=settings.max_log_attempts, max_work=settings.max_work_cell_steps, validity=settings.validity,
-            localize_slots=threading.BoundedSemaphore(settings.concurrency),
+            localize_slots=threading.BoundedSemaphore(settings.concurrency), known_drifters=KnownDrifters(),
             strict_fixes=settings.strict_fixes,
         ),
         keys=KeyStore(readers, ttl_s=settings.api_key_cache_s, unknown_ttl_s=settings.unknown_key_cache_s),

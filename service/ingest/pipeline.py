@@ -45,7 +45,7 @@ from typing import Literal
 import numba
 import numpy as np
 from sqlalchemy import and_, bindparam, insert, or_, select, update
-from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 
@@ -68,6 +68,7 @@ from service.errors import (
     problem_for,
 )
 from service.ingest.dropped import DROPPED
+from service.ingest.known import KnownDrifters
 from service.ingest.leases import ABANDONED, claim, lease_until, reopen
 from service.ingest.parse import check_times, content_hash, parse_upload
 from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, log_path
@@ -93,6 +94,9 @@ class IngestOptions:
     #: bounds the localizations running at once in this process, whoever runs them (uploads, the
     #: recovery sweep, reprocessing; ``None``: no bound): ``Settings.concurrency`` slots
     localize_slots: threading.Semaphore | None = field(default=None, compare=False)
+    #: the drifters this process knows to be stored, whose row an upload need not add (``None``:
+    #: every upload adds it unless it exists)
+    known_drifters: KnownDrifters | None = field(default=None, compare=False)
     max_future_s: float | None = 3600.0  #: how far in the future a log may end (clock skew)
     #: refuse (422) a log whose track would carry warnings (``localize(strict=True)``)
     strict_fixes: bool = False
@@ -220,7 +224,9 @@ def ingest_log(
     check_times(compass_log, options.max_future_s)  # again for callers other than ingest_upload
     digest = content_hash(compass_log)
     token = uuid.uuid4().hex
-    stored = _store_received(session, registry, drifter_id, compass_log, raw, digest, token, options.lease_s)
+    stored = _store_received(
+        session, registry, drifter_id, compass_log, raw, digest, token, options.lease_s, known=options.known_drifters
+    )
     if stored is not None:
         row, match = stored
         return IngestResult(process_log(session, registry, row, compass_log, token, options=options, match=match), False)
@@ -255,9 +261,12 @@ def _store_received(
     digest: str,
     token: str,
     lease_s: float,
+    *,
+    known: KnownDrifters | None = None,
 ) -> tuple[Log, Match] | None:
-    """Insert the log as ``received`` holding the lease ``token`` and find its model in the same
-    transaction (one transaction less per upload); ``None`` if the log exists."""
+    """Insert the log as ``received`` holding the lease ``token`` (and its drifter, unless
+    ``known`` knows it) and find its model in the same transaction (one transaction less per
+    upload); ``None`` if the log exists."""
     now = utcnow()
     values = {
         "drifter_id": drifter_id,
@@ -278,8 +287,20 @@ def _store_received(
     }
     conn = session.connection()
     dialect = conn.dialect.name
-    conn.execute(_ADD_DRIFTER[dialect], {"id": drifter_id, "created_at": now})
-    log_pk = conn.execute(_ADD_LOG[dialect], values).scalar()
+    skipped = known is not None and drifter_id in known
+    if not skipped:
+        conn.execute(_ADD_DRIFTER[dialect], {"id": drifter_id, "created_at": now})
+    try:
+        log_pk = conn.execute(_ADD_LOG[dialect], values).scalar()
+    except IntegrityError:
+        if not skipped:
+            raise
+        session.rollback()  # the drifter is not stored after all: add it
+        assert known is not None
+        known.discard(drifter_id)
+        return _store_received(session, registry, drifter_id, compass_log, raw, digest, token, lease_s, known=known)
+    if known is not None:
+        known.add(drifter_id)
     if log_pk is None:  # stored already
         session.rollback()
         return None
