@@ -20,8 +20,9 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import Row, bindparam, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.access import Principal, invalid_key
@@ -120,7 +121,13 @@ def find_key(session: Session, key: str) -> ApiKey | None:
     return record
 
 
-def check_key(record: ApiKey | None, key: str) -> Principal:
+#: the columns :func:`check_key` reads of the key with id ``key_id`` (what :class:`KeyStore` asks)
+_FIND_KEY = select(ApiKey.id, ApiKey.key_sha256, ApiKey.role, ApiKey.drifter_id, ApiKey.revoked_at).where(
+    ApiKey.id == bindparam("key_id")
+)
+
+
+def check_key(record: ApiKey | Row[Any] | None, key: str) -> Principal:
     """The principal of ``key`` given the record of its id; :class:`~service.errors.Unauthorized`
     if there is none, the secret differs (constant-time) or the key was revoked."""
     stored = record.key_sha256 if record is not None else _DUMMY_DIGEST
@@ -179,6 +186,7 @@ class KeyStore:
         self, sessions: sessionmaker[Session], *, ttl_s: float = 5.0, unknown_ttl_s: float = 10.0, size: int = 10_000
     ) -> None:
         self.sessions = sessions
+        self._engine = sessions.kw["bind"]
         self.ttl_s = ttl_s
         self.unknown_ttl_s = unknown_ttl_s
         self._valid = _Expiring(size)
@@ -201,8 +209,10 @@ class KeyStore:
         hit = self.cached(key)
         if hit is not None:
             return hit
-        with self.sessions() as session:
-            record = find_key(session, key)
+        key_id = key_id_of(key)
+        with self._engine.connect() as conn:  # a Core read: no session or ORM object per lookup
+            record = conn.execute(_FIND_KEY, {"key_id": key_id}).one_or_none() if key_id else None
+            conn.rollback()
         if record is None and self.unknown_ttl_s > 0:
             self._unknown.put(key_id_of(key) or "", True, self.unknown_ttl_s)
         principal = check_key(record, key)
