@@ -44,8 +44,12 @@ def _sqlite_begin(conn: Any) -> None:
     """Begin a transaction on SQLite: ``BEGIN IMMEDIATE`` for a write transaction, which takes
     the write lock up front (a deferred transaction that reads and then writes fails with
     SQLITE_BUSY, without waiting, when another writer committed in between); plain ``BEGIN``
-    for a read-only one (WAL: it reads a snapshot and never takes the write lock)."""
-    conn.exec_driver_sql("BEGIN" if conn.get_execution_options().get(READ_ONLY) else "BEGIN IMMEDIATE")
+    for a read-only one (WAL: it reads a snapshot and never takes the write lock). Sent on the
+    driver's connection: a statement through SQLAlchemy's execution path cost more than the
+    ``BEGIN`` itself, twice per upload."""
+    conn.connection.driver_connection.execute(
+        "BEGIN" if conn.get_execution_options().get(READ_ONLY) else "BEGIN IMMEDIATE"
+    )
 
 
 def _refuse_writes(conn: Any, _cursor: Any, statement: str, _params: Any, context: Any, _many: bool) -> None:
