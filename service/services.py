@@ -55,8 +55,9 @@ class _Twin:
 class _Twins:
     """The uploads this process is handling, by (drifter id, sha256 of the body): a duplicate
     storm (a drifter retrying before its first try was answered, many copies at once) costs one
-    ingest and one localization, and the copies wait on the event loop. Used from the event loop
-    only (no lock); an entry lives as long as its request."""
+    ingest and one localization, and the copies wait on the event loop. Used from the one event
+    loop of the process (uvicorn's, or the zenoh gateway's portal: no lock); an entry lives as
+    long as its request."""
 
     def __init__(self) -> None:
         self._running: dict[tuple[str, bytes], _Twin] = {}
@@ -88,7 +89,7 @@ class Services:
     limiter: CapacityLimiter  #: bounds the worker threads running ingest
     ingest_options: IngestOptions
     keys: KeyStore
-    #: the HTTP uploads in progress, for their byte-identical duplicates (:meth:`upload_async`)
+    #: the uploads in progress (HTTP or zenoh), for their byte-identical duplicates (:meth:`upload_async`)
     twins: _Twins = field(default_factory=_Twins)
 
     def authenticate(self, api_key: str | None) -> Principal:
