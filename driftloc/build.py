@@ -1,4 +1,4 @@
-"""One function that turns a ROMS file into a saved model: read, map, analyse (classes and
+"""One function that turns a forecast file (any reader's) into a saved model: read, map, analyse (classes and
 metastable regions), save.
 
 The CLI (``driftloc build``), the demo and the service's rebuild jobs all call
@@ -18,7 +18,8 @@ from driftloc.analysis.metastable import MIN_CELLS
 from driftloc.cellmap import build_chain
 from driftloc.errors import DriftlocError
 from driftloc.model import Model, make_model, save_model
-from driftloc.roms import TimeLike, read_layer, time_mean
+from driftloc.readers import read_layer
+from driftloc.roms import TimeLike, time_mean
 from driftloc.roms.remote import base_name, resolve
 
 Log = Callable[[str], None]
@@ -48,6 +49,10 @@ def build_model(
     edges: str = "open",
     name: str | None = None,
     log: Log | None = None,
+    reader: str | None = None,
+    grid: str | os.PathLike[str] | None = None,
+    time_origin: TimeLike | None = None,
+    member: int | None = None,
 ) -> Model:
     """Build, analyse and save the model of a ROMS file (or forecast series) at one depth.
 
@@ -74,6 +79,12 @@ def build_model(
             ``"closed"`` (snapped to the edge, as models built before open edges).
         name: model name (default :func:`default_name`).
         log: receives one progress line per stage.
+        reader: the forecast reader's name (``roms``, ``croco``, ``cf``); ``None`` picks it from
+            the first file's content (:mod:`driftloc.readers`). The model's ``meta.forecast``
+            records the reader, why it was chosen and the variables read.
+        grid: a separate grid file (CROCO ``*_grd.nc``, ROMS files without coordinates).
+        time_origin: calendar origin of a time axis "since initialization".
+        member: ensemble member to build from (``None``: member 0 of an ensemble file).
     """
     say = log or (lambda _msg: None)
     t0 = _time.perf_counter()
@@ -85,7 +96,17 @@ def build_model(
         raise DriftlocError("--time-mean freezes one averaged field; it cannot be combined with --time-varying")
     files = [os.fspath(roms)] if isinstance(roms, (str, os.PathLike)) else [os.fspath(p) for p in roms]
     stage(f"reading {files[0] if len(files) == 1 else f'{len(files)} files'} at {depth:g} m")
-    layer = read_layer(roms, depth=depth, time=None if time_varying or time_mean_hours is not None else time)
+    layer = read_layer(
+        roms,
+        depth=depth,
+        time=None if time_varying or time_mean_hours is not None else time,
+        reader=reader,
+        grid=grid,
+        time_origin=time_origin,
+        member=member,
+    )
+    forecast = forecast_record(layer.attrs, grid)
+    stage(f"reader {forecast['reader']} ({forecast['reader_reason']}): {describe_forecast(forecast)}")
     stage(f"{layer.attrs.get('series', '')}; {layer.attrs.get('time_sampling', 'unknown')} records")
     if time_mean_hours is not None:
         layer = time_mean(layer, time, time_mean_hours)
@@ -144,7 +165,35 @@ def build_model(
         time_mean_window=(
             (layer.attrs["time_mean_start"], layer.attrs["time_mean_end"]) if time_mean_hours is not None else None
         ),
+        forecast=forecast,
     )
     saved = save_model(model, out)
     stage(f"model written to {saved.path} (checksum {saved.checksum[:12] if saved.checksum else '?'})")
     return saved
+
+
+#: layer attributes a model's ``meta.forecast`` keeps (how the forecast was read)
+FORECAST_KEYS = ("reader", "reader_reason", "velocity", "vertical", "grid", "crs", "land", "rotation", "member", "members", "member_dim")
+
+
+def forecast_record(attrs: dict[str, str], grid: str | os.PathLike[str] | None = None) -> dict[str, str]:
+    """What of a layer's ``attrs`` says how its forecast was read (:data:`FORECAST_KEYS`), plus the
+    grid file's name when one was given."""
+    out = {k: str(attrs[k]) for k in FORECAST_KEYS if k in attrs}
+    out.setdefault("reader", "roms")
+    out.setdefault("reader_reason", "")
+    if grid is not None:
+        out["grid_file"] = base_name(grid)
+    return out
+
+
+def describe_forecast(forecast: dict[str, str]) -> str:
+    """One line: the variables read, the vertical axis, the grid and the member."""
+    text = f"variables {forecast.get('velocity', '?')}, vertical {forecast.get('vertical', '?')}"
+    if "grid" in forecast:
+        text += f", {forecast['grid']} grid"
+    if "grid_file" in forecast:
+        text += f" (grid file {forecast['grid_file']})"
+    if "members" in forecast:
+        text += f", member {forecast.get('member')} of {forecast['members']} along {forecast.get('member_dim')!r}"
+    return text

@@ -53,6 +53,10 @@ def cmd_build(args: argparse.Namespace) -> int:
         out=args.out,
         name=args.name,
         log=_eprint,
+        reader=args.reader,
+        grid=args.grid,
+        time_origin=args.time_origin,
+        member=args.member,
     )
     out = {"path": str(model.path), "checksum": model.checksum, **model.groups.summary()}
     if model.metastable is not None:
@@ -219,6 +223,37 @@ class _Parser(argparse.ArgumentParser):
         super().error(message)
 
 
+def _forecast_options(b: argparse.ArgumentParser) -> None:
+    """``--reader``, ``--grid``, ``--time-origin``, ``--member``: how the forecast files are read."""
+    b.add_argument(
+        "--reader",
+        default=None,
+        metavar="NAME",
+        help="forecast layout: roms (native ROMS), croco, cf (CF gridded currents: uo/vo, water_u/water_v, "
+        "eastward_sea_water_velocity, x_/y_sea_water_velocity on a grid_mapping); default: picked from the "
+        "file's content (the build says which)",
+    )
+    b.add_argument(
+        "--grid",
+        default=None,
+        metavar="FILE",
+        help="separate grid file holding coordinates, masks, angle, pm/pn (CROCO *_grd.nc, ROMS files without coordinates)",
+    )
+    b.add_argument(
+        "--time-origin",
+        default=None,
+        metavar="ISO",
+        help="calendar origin of a time axis given since initialization (CROCO: units 'second'), e.g. 2016-01-01T00:00",
+    )
+    b.add_argument(
+        "--member",
+        type=int,
+        default=None,
+        metavar="K",
+        help="ensemble member to build from (a file with an ensemble_member/realization dimension; default 0)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="driftloc", description="Localize underwater drifters from compass logs and ROMS currents."
@@ -294,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="hours a frozen model's record (or time mean) stands for: the end of its valid window (default 24); "
         "a time-varying model covers exactly its steps",
     )
+    _forecast_options(b)
     b.add_argument("--name", default=None, help="model name (default: from the file name and depth)")
     b.add_argument("--out", required=True, help="output model directory")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON line")

@@ -109,6 +109,9 @@ class ModelMeta:
     #: what ``driftloc calibrate`` fitted and measured (grid, logs, likelihood and error gain on
     #: the held-back logs, the model it came from); ``None``: not calibrated
     calibration: dict[str, Any] | None = None
+    #: how the forecast was read (:mod:`driftloc.readers`): ``reader``, ``reader_reason``,
+    #: ``velocity`` (the variables), ``grid``, ``member`` ...; ``None``: not recorded
+    forecast: dict[str, str] | None = None
 
     def covers(self, lon: float, lat: float) -> bool:
         """Whether (lon, lat) in degrees lies in the model's bounding box."""
@@ -163,13 +166,15 @@ def make_model(
     source_records: int | None = None,
     compass_q: float | None = None,
     calibration: dict[str, Any] | None = None,
+    forecast: dict[str, str] | None = None,
 ) -> Model:
     """Analyse ``chain`` (classes unless ``groups`` is given, metastable regions unless
     ``metastable`` is given or the chain has fewer than 3 cells) and attach metadata.
 
     ``time_sampling`` and ``time_mean_window`` describe the records behind a frozen chain
     (see :class:`ModelMeta`); ``frozen_time`` is the chain's record time when it has one matrix.
-    ``compass_q`` and ``calibration`` record a ``driftloc calibrate`` fit.
+    ``compass_q`` and ``calibration`` record a ``driftloc calibrate`` fit; ``forecast`` how the
+    forecast was read (reader and variables).
 
     The valid window is the time the chain covers (:attr:`Chain.covers`): its steps for a
     time-varying chain, the record time plus the build's ``validity_s`` for a frozen one (the
@@ -220,6 +225,7 @@ def make_model(
         source_records=source_records,
         compass_q=None if compass_q is None else float(compass_q),
         calibration=calibration,
+        forecast=None if forecast is None else {str(k): str(v) for k, v in forecast.items()},
         created=datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
     )
     return Model(chain=chain, groups=groups, meta=meta, metastable=metastable)

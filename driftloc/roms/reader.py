@@ -54,7 +54,7 @@ def check_rho_grid(ds: xr.Dataset, source: object) -> tuple[str, str]:
     for name in ("lon_rho", "lat_rho", "mask_rho"):
         if name not in ds.variables:
             what = "land mask" if name == "mask_rho" else "rho-point coordinates"
-            raise RomsError(source, f"missing {name!r} ({what})")
+            raise RomsError(source, f"missing {name!r} ({what}); a separate grid file is given with --grid FILE")
     dims = ds["mask_rho"].dims
     if len(dims) != 2:
         raise RomsError(source, f"'mask_rho' has dims {dims}, expected 2 horizontal dims")

@@ -12,6 +12,10 @@ the **newest cycle** that holds it, and every time appears once:
 * within one file, of records with the same time the last written wins.
 
 Only the records that serve the result are read, one at a time.
+
+The engine serves every forecast layout: what it asks of one file (open it, its record times and
+positions, read records into a :class:`~driftloc.layer.Layer`) is a :class:`Layout`; native ROMS
+(:data:`ROMS_LAYOUT`) is the default, the readers of :mod:`driftloc.readers` pass their own.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 import xarray as xr
@@ -114,16 +118,56 @@ def _name(item: PathLike | xr.Dataset) -> str:
     return os.fspath(item)
 
 
-def _open(item: PathLike | xr.Dataset, grid: PathLike | xr.Dataset | None) -> tuple[xr.Dataset, bool]:
-    """The dataset of ``item`` (with the grid file's variables) and whether we opened it."""
-    if isinstance(item, xr.Dataset):
-        return with_grid(item, grid), False
-    return with_grid(open_roms(item), grid), True
+class Layout(Protocol):
+    """What the series engine asks of a forecast layout (a reader with its options bound)."""
+
+    def open(self, item: PathLike | xr.Dataset, name: str) -> tuple[xr.Dataset, bool]:
+        """The dataset of ``item`` ready to read, and whether it was opened here (to close)."""
+        ...
+
+    def scan(self, ds: xr.Dataset, name: str) -> tuple[NDArray[np.datetime64], NDArray[np.float64], NDArray[np.float64]]:
+        """Record times ``(nt,)`` datetime64[s] and cell positions ``(ny, nx)`` lon, lat (degrees)."""
+        ...
+
+    def read_records(
+        self, ds: xr.Dataset, name: str, depth: float, indices: Sequence[int], times: NDArray[np.datetime64]
+    ) -> Layer:
+        """Records ``indices`` (times ``times``) at ``depth`` m as a Layer (east/north m/s)."""
+        ...
+
+
+@dataclass(frozen=True)
+class RomsLayout:
+    """Native ROMS files, with an optional separate grid file (``grid``)."""
+
+    grid: PathLike | xr.Dataset | None = None
+
+    def open(self, item: PathLike | xr.Dataset, name: str) -> tuple[xr.Dataset, bool]:
+        if isinstance(item, xr.Dataset):
+            return with_grid(item, self.grid), False
+        return with_grid(open_roms(item), self.grid), True
+
+    def scan(self, ds: xr.Dataset, name: str) -> tuple[NDArray[np.datetime64], NDArray[np.float64], NDArray[np.float64]]:
+        check_rho_grid(ds, name)
+        un, _, _ = find_velocity(ds, name)
+        times = record_times(ds, ds[un], name)
+        lon = np.asarray(ds["lon_rho"].values, dtype=np.float64)
+        lat = np.asarray(ds["lat_rho"].values, dtype=np.float64)
+        return times, lon, lat
+
+    def read_records(
+        self, ds: xr.Dataset, name: str, depth: float, indices: Sequence[int], times: NDArray[np.datetime64]
+    ) -> Layer:
+        return read_records(ds, name, depth, indices, times)
+
+
+#: native ROMS without a separate grid file
+ROMS_LAYOUT = RomsLayout()
 
 
 @dataclass(frozen=True)
 class _Scan:
-    """What planning needs of one file: record times, cycle, rho positions (degrees)."""
+    """What planning needs of one file: record times, cycle, cell positions (degrees)."""
 
     times: NDArray[np.datetime64]
     cycle: np.datetime64
@@ -131,15 +175,11 @@ class _Scan:
     lat: NDArray[np.float64]
 
 
-def _scan(item: PathLike | xr.Dataset, grid: PathLike | xr.Dataset | None) -> _Scan:
+def _scan(item: PathLike | xr.Dataset, layout: Layout) -> _Scan:
     name = _name(item)
-    ds, owned = _open(item, grid)
+    ds, owned = layout.open(item, name)
     try:
-        check_rho_grid(ds, name)
-        un, _, _ = find_velocity(ds, name)
-        times = record_times(ds, ds[un], name)
-        lon = np.asarray(ds["lon_rho"].values, dtype=np.float64)
-        lat = np.asarray(ds["lat_rho"].values, dtype=np.float64)
+        times, lon, lat = layout.scan(ds, name)
         return _Scan(times, cycle_time(ds, name, times, name), lon, lat)
     finally:
         if owned:
@@ -153,10 +193,10 @@ def _check_one_grid(names: Sequence[str], scans: Sequence[_Scan]) -> None:
         if s.lon.shape != first.lon.shape:
             raise RomsError(
                 name,
-                f"rho grid {s.lon.shape} differs from {first.lon.shape} of {names[0]}; a series must share one grid",
+                f"grid {s.lon.shape} differs from {first.lon.shape} of {names[0]}; a series must share one grid",
             )
         if not (np.allclose(s.lon, first.lon, equal_nan=True) and np.allclose(s.lat, first.lat, equal_nan=True)):
-            raise RomsError(name, f"lon_rho/lat_rho differ from those of {names[0]}; a series must share one grid")
+            raise RomsError(name, f"cell positions (lon/lat) differ from those of {names[0]}; a series must share one grid")
 
 
 def read_layer(
@@ -165,6 +205,7 @@ def read_layer(
     time: TimeLike | None = None,
     time_method: Literal["nearest", "linear"] = "nearest",
     grid: PathLike | xr.Dataset | None = None,
+    layout: Layout | None = None,
 ) -> Layer:
     """Read the horizontal currents of one depth layer from a ROMS file or a forecast series.
 
@@ -179,6 +220,8 @@ def read_layer(
             bracketing ``time``.
         grid: optional separate ROMS grid file supplying variables the history file lacks
             (``mask_rho``, ``h``, ``angle``, ``pm``/``pn``, coordinates).
+        layout: how to read each file (default native ROMS with ``grid``); the readers of
+            :mod:`driftloc.readers` give theirs, ``grid`` is then theirs to use.
 
     Returns:
         A :class:`Layer` with ``u, v`` of shape ``(nt, ny, nx)`` in m/s (east, north), NaN on
@@ -194,7 +237,8 @@ def read_layer(
     if depth is None or not np.isfinite(depth) or depth < 0:
         raise RomsError(names[0], f"depth must be a finite number of metres >= 0 (positive down), got {depth!r}")
     depth = float(depth)
-    scans = [_scan(i, grid) for i in items]
+    fmt: Layout = layout if layout is not None else RomsLayout(grid)
+    scans = [_scan(i, fmt) for i in items]
     _check_one_grid(names, scans)
     plan = plan_series(names, [s.times for s in scans], [s.cycle for s in scans])
     if time is None:
@@ -208,9 +252,9 @@ def read_layer(
     v_rows: dict[int, NDArray[np.float64]] = {}
     for f in sorted({int(plan.file_index[k]) for k in needed}):
         mine = [k for k in needed if plan.file_index[k] == f]
-        ds, owned = _open(items[f], grid)
+        ds, owned = fmt.open(items[f], names[f])
         try:
-            lay = read_records(ds, names[f], depth, [int(plan.record[k]) for k in mine], plan.times[mine])
+            lay = fmt.read_records(ds, names[f], depth, [int(plan.record[k]) for k in mine], plan.times[mine])
         finally:
             if owned:
                 ds.close()

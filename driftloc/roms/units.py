@@ -74,3 +74,15 @@ def angle_radians(var: xr.DataArray, source: object) -> NDArray[np.float64]:
     if text not in _ANGLE_RAD:
         raise RomsError(source, f"{var.name!r} has units {raw!r}; expected 'radians' or 'degrees'")
     return values * _ANGLE_RAD[text]
+
+
+def length_factor(var: xr.DataArray, source: object) -> float:
+    """The factor that turns ``var``'s values into metres (``m``, ``km``, ``meters`` ...); a
+    length without ``units`` is taken as metres."""
+    raw = var.attrs.get("units")
+    if raw is None or not str(raw).strip():
+        return 1.0
+    text = str(raw).strip().lower()
+    if text in _LENGTH_M:
+        return _LENGTH_M[text]
+    raise RomsError(source, f"{var.name!r} has units {raw!r}; expected a length such as 'm' or 'km'")
