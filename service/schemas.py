@@ -269,6 +269,8 @@ class ModelOut(Out):
     registered_at: datetime
     loaded: bool = Field(description="held in this process's model cache")
     url: str
+    reader: str | None = Field(None, description="forecast reader of its source: roms, croco or cf (null: not recorded)")
+    forecast_variables: str | None = Field(None, description="velocity variables read, e.g. u/v or uo/vo")
 
     @classmethod
     def from_row(cls, row: ModelRecord, *, loaded: bool) -> ModelOut:
@@ -279,7 +281,8 @@ class ModelOut(Out):
             valid_from=row.valid_from, valid_to=row.valid_to, n_cells=row.n_cells,
             time_varying=row.time_varying, artifact_path=row.artifact_path,
             checksum=row.checksum, created_at=row.created_at, registered_at=row.registered_at,
-            loaded=loaded, url=f"/models/{row.id}",
+            loaded=loaded, url=f"/models/{row.id}", reader=row.reader,
+            forecast_variables=row.forecast_variables,
         )
 
 

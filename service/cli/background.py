@@ -156,8 +156,15 @@ def cmd_worker(args: argparse.Namespace) -> int:
     return 0
 
 
+def _grid_arg(grid: str | None) -> str | None:
+    """``--grid`` as the jobs take it: a URL as given, a path made absolute."""
+    if grid is None or "://" in grid:
+        return grid
+    return str(Path(grid).expanduser().resolve())
+
+
 def cmd_rebuild(args: argparse.Namespace) -> int:
-    from service.jobs.rebuild import queue
+    from service.jobs.rebuild import ForecastReading, queue
     from service.jobs.schemas import RebuildRequest
     from service.jobs.watch import Watcher
     from service.services import make_services
@@ -183,6 +190,7 @@ def cmd_rebuild(args: argparse.Namespace) -> int:
                 validity_s=validity_s,
                 max_attempts=settings.job_max_attempts,
                 settle_s=args.settle,
+                reading=ForecastReading(reader=args.reader, grid=_grid_arg(args.grid), time_origin=args.time_origin),
             )
             work = None if args.queue_only else worker.drain
             if args.once:
@@ -193,7 +201,15 @@ def cmd_rebuild(args: argparse.Namespace) -> int:
             else:
                 watcher.run(args.every, _stop_on_signals(), after_scan=work)
             return 0
-        request = RebuildRequest(roms=str(Path(args.roms).resolve()), depths=depths, dt=dt, validity_s=validity_s)
+        request = RebuildRequest(
+            roms=str(Path(args.roms).resolve()),
+            depths=depths,
+            dt=dt,
+            validity_s=validity_s,
+            reader=args.reader,
+            grid=_grid_arg(args.grid),
+            time_origin=args.time_origin,
+        )
         return _queue_and_run(
             services,
             worker,
@@ -315,6 +331,9 @@ def add_background_commands(sub: argparse._SubParsersAction[argparse.ArgumentPar
         "--lookback-days", type=int, default=2, help="S3 prefix: day folders listed back from today (2; -1: all)"
     )
     r.add_argument("--match", default="*.nc", help="S3/catalogue: file name glob to take (*.nc)")
+    r.add_argument("--reader", choices=("roms", "croco", "cf"), help="forecast reader (default: from each file's content)")
+    r.add_argument("--grid", metavar="FILE", help="separate grid file (CROCO *_grd.nc); never rebuilt from itself")
+    r.add_argument("--time-origin", metavar="ISO", help="calendar origin of a time axis since initialization (CROCO)")
     r.add_argument("--depths", type=parse_depths, help="comma-separated depths in m (default DRIFTLOC_REBUILD_DEPTHS)")
     r.add_argument("--dt", type=float, help="model time step in s (default DRIFTLOC_REBUILD_DT_S)")
     r.add_argument("--validity", type=float, metavar="S", help="validity after the last record in s")

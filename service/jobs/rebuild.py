@@ -1,4 +1,4 @@
-"""Model rebuilds from ROMS forecasts: the ``rebuild`` job.
+"""Model rebuilds from forecasts (every reader's files: ROMS, CROCO, CF): the ``rebuild`` job.
 
 A rebuild builds one model per (forecast file, depth) with :func:`driftloc.build.build_model`,
 each into a new versioned directory ``<model dir>/<file stem>-<depth>m/v<UTC time>-<random>/``
@@ -25,6 +25,7 @@ import tempfile
 import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -55,6 +56,15 @@ _BBOX_TOLERANCE_DEG = 1e-6
 # ------------------------------------------------------------------------------------- the plan
 
 
+class ForecastReading(BaseModel):
+    """How a job's forecast files are read (:mod:`driftloc.readers`): every field may be left
+    out (the reader is then picked from each file's content)."""
+
+    reader: str | None = Field(None, description="forecast reader: roms, croco or cf (default: from the file)")
+    grid: str | None = Field(None, description="separate grid file (CROCO *_grd.nc, ROMS without coordinates)")
+    time_origin: str | None = Field(None, description="calendar origin of a time axis since initialization (ISO)")
+
+
 class RebuildPayload(BaseModel):
     """A rebuild job's payload: the forecast files (absolute paths or URLs) and the depths to
     build; with ``series``, one time-varying model of all the files per depth (each time from
@@ -65,6 +75,7 @@ class RebuildPayload(BaseModel):
     dt: float = Field(gt=0)
     validity_s: float = Field(ge=0)
     series: bool = False
+    reading: ForecastReading = Field(default_factory=lambda: ForecastReading())
 
     def pairs(self) -> list[tuple[tuple[str, ...], float]]:
         if self.series:
@@ -102,6 +113,7 @@ def plan(
     dt: float,
     validity_s: float,
     confine: bool = False,
+    reading: ForecastReading | None = None,
 ) -> RebuildPayload:
     """The payload for rebuilding from ``roms`` (a file or a directory of forecast files, absolute
     or relative to ``forecast_dir``; with ``confine``, it must lie inside ``forecast_dir``);
@@ -121,7 +133,36 @@ def plan(
             else "no such file or directory"
         )
         raise InvalidInput(f"cannot rebuild from {where}: {kind}")
-    return RebuildPayload(files=[str(f) for f in files], depths=sorted(set(depths)), dt=dt, validity_s=validity_s)
+    reading = reading or ForecastReading()
+    if reading.grid is not None:
+        grid = _inside(reading.grid, base, confine, "grid file")
+        if not grid.is_file():
+            raise InvalidInput(f"grid file {grid} does not exist")
+        reading = reading.model_copy(update={"grid": str(grid)})
+        files = [f for f in files if f.resolve() != grid]  # a directory holding its grid file
+    return RebuildPayload(
+        files=[str(f) for f in files], depths=sorted(set(depths)), dt=dt, validity_s=validity_s, reading=reading
+    )
+
+
+def _utc_iso(t: datetime | None) -> str | None:
+    """``t`` as ISO-8601 UTC without offset (naive times are UTC), ``None`` kept."""
+    if t is None:
+        return None
+    if t.tzinfo is not None:
+        t = t.astimezone(UTC).replace(tzinfo=None)
+    return t.isoformat()
+
+
+def _inside(name: str, base: Path, confine: bool, what: str) -> Path:
+    """``name`` resolved against ``base``; with ``confine`` it must lie inside it."""
+    try:
+        where = (base / expand_user(name)).resolve()
+    except (OSError, ValueError) as exc:
+        raise InvalidInput(f"cannot use {what} {name[:200]!r}: {exc.__class__.__name__}") from exc
+    if confine and not where.is_relative_to(base):
+        raise InvalidInput(f"cannot use {what} {name[:200]!r}: not inside the forecast directory {base}")
+    return where
 
 
 def queue(
@@ -141,6 +182,7 @@ def queue(
         depths=request.depths or settings.rebuild_depths,
         dt=request.dt or settings.rebuild_dt_s,
         validity_s=settings.rebuild_validity_s if request.validity_s is None else request.validity_s,
+        reading=ForecastReading(reader=request.reader, grid=request.grid, time_origin=_utc_iso(request.time_origin)),
     )
     return enqueue(
         session, KIND, payload.model_dump(mode="json"), max_attempts=settings.job_max_attempts, claimed_by=claimed_by
@@ -160,6 +202,9 @@ class BuildTask:
     dt: float
     validity_s: float
     out: str
+    reader: str | None = None
+    grid: str | None = None
+    time_origin: str | None = None
 
     @property
     def roms(self) -> str:
@@ -192,6 +237,9 @@ def build_one(task: BuildTask) -> BuildOutcome:
             time_varying=series,
             name=f"{default_name(task.files[-1], task.depth)}-series" if series else None,
             log=log.info,
+            reader=task.reader,
+            grid=task.grid,
+            time_origin=task.time_origin,
         )
         return BuildOutcome(task, path=str(model.path))
     except DriftlocError as exc:
@@ -424,6 +472,7 @@ class RebuildJob:
                 dt=payload.dt,
                 validity_s=payload.validity_s,
                 out=str(artifact_dir(model_dir, f[-1], d)),
+                **payload.reading.model_dump(),
             )
             for f, d in payload.pairs()
             if pair_key(series_label(f), d) not in done

@@ -4,7 +4,7 @@ of ``POST /models/rebuild`` and ``POST /models/{model_id}/calibrate``."""
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -60,7 +60,8 @@ class JobOut(BaseModel):
 
 
 class RebuildRequest(BaseModel):
-    """Rebuild the models of a ROMS forecast file, or of every forecast file in a directory."""
+    """Rebuild the models of a forecast file (ROMS, CROCO or CF currents), or of every forecast file
+    in a directory."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -80,6 +81,18 @@ class RebuildRequest(BaseModel):
         ge=0,
         le=3650 * 86400,
         description="seconds after the forecast's last record each model stays valid",
+    )
+    reader: Literal["roms", "croco", "cf"] | None = Field(
+        None, description="forecast reader (default: picked from each file's content)"
+    )
+    grid: str | None = Field(
+        None,
+        min_length=1,
+        max_length=4096,
+        description="separate grid file inside the forecast directory (CROCO *_grd.nc, ROMS files without coordinates)",
+    )
+    time_origin: datetime | None = Field(
+        None, description="calendar origin of a time axis given since initialization (CROCO), UTC"
     )
 
 

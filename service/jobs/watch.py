@@ -27,7 +27,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.jobs.queue import enqueue
-from service.jobs.rebuild import KIND, RebuildPayload, plan
+from service.jobs.rebuild import KIND, ForecastReading, RebuildPayload, plan
 from service.jobs.sources import DirectorySource, ForecastSource, Found, forecast_source
 from service.storage.engine import dialect_insert
 from service.storage.tables import ForecastFile, Job
@@ -51,6 +51,8 @@ class Watcher:
     series: bool = False
     lookback_days: int | None = 2
     match: str = "*.nc"
+    #: how the files are read (reader, separate grid file, time origin); the grid file is not a forecast
+    reading: ForecastReading = field(default_factory=ForecastReading)
     #: files already seen by this process, by location and stamp: not hashed (fetched) again
     _known: dict[str, str] = field(default_factory=dict, repr=False)
 
@@ -69,6 +71,7 @@ class Watcher:
         now = utcnow().timestamp()
         listing = self.source.listing()
         shared: Job | None = None  # with series: one job for all the new files of this look
+        listing = [f for f in listing if not self._is_grid(f)]
         with self.sessions() as session:
             for found in listing:
                 if self._known.get(found.location) == found.stamp and found.stamp:
@@ -82,15 +85,33 @@ class Watcher:
                     shared = job if self.series else None
         return queued
 
+    def _is_grid(self, found: Found) -> bool:
+        grid = self.reading.grid
+        if grid is None:
+            return False
+        if isinstance(self.source, DirectorySource):
+            return Path(found.location).resolve() == Path(grid).expanduser().resolve()
+        return found.location == grid
+
     def _payload(self, found: Found, listing: Sequence[Found]) -> RebuildPayload:
         files = [f.location for f in listing] if self.series else [found.location]
         if isinstance(self.source, DirectorySource):
             base = plan(
-                files[0], forecast_dir=self.source.directory, depths=self.depths, dt=self.dt, validity_s=self.validity_s
+                files[0],
+                forecast_dir=self.source.directory,
+                depths=self.depths,
+                dt=self.dt,
+                validity_s=self.validity_s,
+                reading=self.reading,
             )
             return base.model_copy(update={"files": files, "series": self.series})
         return RebuildPayload(
-            files=files, depths=sorted(set(self.depths)), dt=self.dt, validity_s=self.validity_s, series=self.series
+            files=files,
+            depths=sorted(set(self.depths)),
+            dt=self.dt,
+            validity_s=self.validity_s,
+            series=self.series,
+            reading=self.reading,
         )
 
     def _queue(

@@ -51,6 +51,7 @@ def _record_from_meta(meta: ModelMeta, doc: dict, checksum: str, path: Path) -> 
         time_varying=meta.time_varying, artifact_path=str(path), checksum=checksum,
         status=ModelStatus.active, created_at=parse_utc(meta.created) or utcnow(),
         registered_at=utcnow(), summary=dict(doc.get("summary", {})),
+        reader=(meta.forecast or {}).get("reader"), forecast_variables=(meta.forecast or {}).get("velocity"),
     )
 
 

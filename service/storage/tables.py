@@ -124,6 +124,10 @@ class ModelRecord(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime())
     registered_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     summary: Mapped[dict[str, Any]] = mapped_column(JSONType)
+    #: the forecast reader that read the model's source (roms, croco, cf); NULL: not recorded
+    reader: Mapped[str | None] = mapped_column(String(32), nullable=True, default=None)
+    #: the velocity variables it read (``u/v``, ``uo/vo`` ...); NULL: not recorded
+    forecast_variables: Mapped[str | None] = mapped_column(String(200), nullable=True, default=None)
 
 
 #: a done log whose track summary the gateway has not published yet (``logs`` columns)
