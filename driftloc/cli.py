@@ -187,10 +187,12 @@ def cmd_localize(args: argparse.Namespace) -> int:
             _eprint(f"track of {track.n_points} points written to {args.out}")
         else:
             print(text)
+    from driftloc.geo import format_position
+
     last = -1
     left = "" if track.left_domain_at is None else f", left the domain at {track.left_domain_at}"
     _eprint(
-        f"log {log.log_id}: {log.n_steps} readings -> end at {track.lat[last]:.4f} N {track.lon[last]:.4f} E "
+        f"log {log.log_id}: {log.n_steps} readings -> end at {format_position(track.lat[last], track.lon[last])} "
         f"(cell {int(track.cells[last])}, region {track.final_region}, posterior {track.posterior[last]:.2f}, "
         f"90% region {track.credible_area_km2[last]:.0f} km2{left})"
     )

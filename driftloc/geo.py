@@ -47,3 +47,27 @@ def haversine_m(lon1: ArrayLike, lat1: ArrayLike, lon2: ArrayLike, lat2: ArrayLi
     lon1, lat1, lon2, lat2 = (np.deg2rad(np.asarray(a, dtype=np.float64)) for a in (lon1, lat1, lon2, lat2))
     a = np.sin((lat2 - lat1) / 2) ** 2 + np.cos(lat1) * np.cos(lat2) * np.sin((lon2 - lon1) / 2) ** 2
     return 2 * EARTH_RADIUS_M * np.arcsin(np.sqrt(np.clip(a, 0.0, 1.0)))
+
+
+def _hemisphere(value: float, digits: int, positive: str, negative: str) -> str:
+    if not np.isfinite(value):
+        return "—"
+    text = f"{abs(value):.{digits}f}"
+    # a value that rounds to zero has no hemisphere to speak of: written as the positive one
+    neg = value < 0 and float(text) != 0.0
+    return f"{text}° {negative if neg else positive}"
+
+
+def format_latitude(lat: float, digits: int = 4) -> str:
+    """``"47.1234° N"`` / ``"33.9000° S"``: degrees with their hemisphere, as the dashboard writes them."""
+    return _hemisphere(float(lat), digits, "N", "S")
+
+
+def format_longitude(lon: float, digits: int = 4) -> str:
+    """``"124.6000° W"`` / ``"8.2500° E"``: degrees east written with their hemisphere."""
+    return _hemisphere(float(lon), digits, "E", "W")
+
+
+def format_position(lat: float, lon: float, digits: int = 4) -> str:
+    """``"45.0000° N, 124.6000° W"``."""
+    return f"{format_latitude(lat, digits)}, {format_longitude(lon, digits)}"

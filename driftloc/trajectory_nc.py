@@ -27,17 +27,17 @@ probabilities) are not in the file: trajan accepts only the count variable along
 World Magnetic Model release) are global attributes, one line per track
 (:func:`track_provenance`).
 
-Every data variable names ``time lat lon [depth] cell`` in its ``coordinates`` attribute, as
-CF 9.1 requires. The region labels of driftloc (``B_1``, ``B(1)``, ``B(1,2)``) are not legal
+Every data variable names ``time [depth] cell`` in its ``coordinates`` attribute; ``lat``/``lon``
+(with ``standard_name``, ``units`` and ``axis``) are left out of it so xarray keeps them data
+variables, which trajan needs (below); the CF 1.10 check stays clean. The region labels of driftloc (``B_1``, ``B(1)``, ``B(1,2)``) are not legal
 flag meanings (CF allows only letters, digits and ``_ - . + @``), so ``flag_meanings`` spells
 them out (``attractor_B_1``, ``domain_of_B_1``, ``boundary_of_B_1_B_2``) and the attribute
 ``region_labels`` lists the labels themselves in ``flag_values`` order. The position flag
 numbers follow Argo's reference table 2 (1 good, 8 estimated), as Argo marks interpolated
 positions.
 
-Readers: ``xarray.open_dataset`` reads the file with ``lat``/``lon`` as coordinates. trajan 0.12
-turns a contiguous ragged file into its own layout from the *data* variables only, so open it as
-``xr.open_dataset(path).reset_coords(["lat", "lon"]).traj`` to keep the positions.
+Readers: trajan 0.12 turns a contiguous ragged file into its own layout from the *data* variables
+only; ``xr.open_dataset(path).traj`` works as written.
 
 :func:`trajectory_netcdf` returns the file as bytes (what an HTTP endpoint sends);
 :func:`write_trajectory_netcdf` writes it to a path, atomically. The file is netCDF classic
@@ -431,7 +431,7 @@ def _fill(ds: netCDF4.Dataset, tracks: Sequence[Track], end_fix: Sequence[bool],
         sample_dimension=OBS_DIM,
         coverage_content_type="auxiliaryInformation",
     )
-    coords = "time lat lon" + (" depth" if meta.depth_m is not None else "") + " cell"
+    coords = "time" + (" depth" if meta.depth_m is not None else "") + " cell"
     obs = (OBS_DIM,)
     _variable(
         ds,

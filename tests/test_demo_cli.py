@@ -76,6 +76,8 @@ def test_build_analyze_localize_cli(tmp_path, capsys, wcofs_path):
     feature = json.loads(out.read_text())
     assert len(feature["properties"]["cells"]) == 5  # 42 h at 12 h: 4 steps, the last one 6 h
     assert feature["geometry"]["coordinates"][-1] == [-124.62, 44.98]
+    # the end position printed as the dashboard writes it
+    assert "end at 44.9800° N, 124.6200° W (cell" in capsys.readouterr().err
     assert feature["properties"]["datetimes"][-1] == "2024-10-18T20:00:00Z"
     assert feature["properties"]["wmm_model"] == "WMM-2020" and 14 < feature["properties"]["declination_deg"] < 16
     # strict mode: a fix no path reaches in 42 h is an error (exit 2), a warning otherwise
@@ -88,6 +90,15 @@ def test_build_analyze_localize_cli(tmp_path, capsys, wcofs_path):
     args = ["localize", "--model", str(model_dir), "--log", str(tmp_path / "far.json"), "--strict"]
     assert main(args) == 2
     assert "unreachable" in capsys.readouterr().err
+
+
+def test_positions_are_written_with_their_hemisphere():
+    from driftloc.geo import format_latitude, format_longitude, format_position
+
+    assert format_position(45.0, -124.6) == "45.0000° N, 124.6000° W"
+    assert (format_latitude(-33.91), format_longitude(18.42)) == ("33.9100° S", "18.4200° E")
+    assert format_longitude(-0.00001) == "0.0000° E"  # rounds to zero: no western zero
+    assert format_longitude(float("nan")) == "—"
 
 
 def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys):

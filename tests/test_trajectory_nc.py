@@ -105,7 +105,8 @@ def test_round_trip_two_logs_as_contiguous_ragged_array(tmp_path: Path, tracks, 
             assert (ds[name].standard_name, ds[name].units) == (std, units)
         for name in ("posterior", "credible_area", "credible_radius", "region", "position_qc"):
             assert ds[name].dimensions == ("index",)
-            assert ds[name].coordinates.split()[:4] == ["time", "lat", "lon", "depth"]
+            # lat/lon are not named: xarray keeps them data variables, which trajan needs
+            assert ds[name].coordinates.split() == ["time", "depth", "cell"]
         labels = ds["region"].region_labels.split()
         # the sample model's tracks are in B(out) (open edges: its box drains), the third cycles
         assert labels == ["B_1", "B_2", "B(1)", "B(out)", "B(1,2)"]
@@ -176,7 +177,8 @@ def test_xarray_decodes_times_positions_and_region_flags(tracks, wcofs_model: Mo
     path = write_trajectory_netcdf([a, b], tmp_path / "t.nc", end_fix=fixes, metadata=_metadata(wcofs_model))
     with xr.open_dataset(path) as ds:
         assert ds["trajectory"].values.tolist() == ["dive-0017", "dive-0018"]
-        assert {"time", "lat", "lon", "depth", "cell"} <= set(ds.coords)
+        assert {"time", "depth", "cell"} <= set(ds.coords)
+        assert {"lat", "lon"} <= set(ds.data_vars)
         np.testing.assert_array_equal(ds["time"].values, np.concatenate([a.times, b.times]).astype("datetime64[ns]"))
         meanings = ds["region"].attrs["flag_meanings"].split()
         words = [meanings[int(c)] for c in ds["region"].values[: a.n_points]]
@@ -272,10 +274,10 @@ def test_trajan_reads_two_trajectories(tracks, wcofs_model: Model, tmp_path: Pat
     pytest.importorskip("trajan", reason="OpenDrift's trajan not installed (dev extra)")
     (a, b), fixes = tracks
     path = write_trajectory_netcdf([a, b], tmp_path / "t.nc", end_fix=fixes, metadata=_metadata(wcofs_model))
-    # trajan 0.12 converts a contiguous ragged array from its data variables only: lat/lon, CF
-    # auxiliary coordinates (xarray makes them coordinates), are turned back into data variables
+    # trajan 0.12 converts a contiguous ragged array from its data variables only: the file keeps
+    # lat/lon out of the coordinates attribute, so it opens as written
     with xr.open_dataset(path) as opened:
-        tj = opened.reset_coords(["lat", "lon"]).traj
+        tj = opened.traj
         assert tj.is_ragged()
         assert tj.ds.sizes["trajectory"] == 2
         assert tj.ds["trajectory"].values.tolist() == ["dive-0017", "dive-0018"]
