@@ -19,16 +19,37 @@ import xarray as xr
 from driftloc.cli import main
 from driftloc.model import load_model
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).resolve().parent / "data"
 ARCTIC = DATA / "cf_grid" / "Arctic20_1to5Feb_2016_top100m.nc"
 HIS, GRD = DATA / "croco" / "croco_his.nc", DATA / "croco" / "croco_grd.nc"
 ORIGIN = "2000-01-01T00:00:00"
 
-#: README's one-line build examples (the files' paths filled in), one per family
-FAMILIES = {
-    "cf": ["--roms", str(ARCTIC), "--depth", "10"],
-    "croco": ["--roms", str(HIS), "--grid", str(GRD), "--time-origin", ORIGIN, "--time", "2000-01-04"],
-}
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _readme_builds() -> dict[str, list[str]]:
+    """README's one-line ``driftloc build`` examples on the shipped test files, by reader family
+    (the arguments after ``build``, paths made absolute, ``--out`` left for the test)."""
+    import shlex
+
+    out = {}
+    for line in (ROOT / "README.md").read_text().splitlines():
+        if not line.startswith("driftloc build --roms tests/data/"):
+            continue
+        args = shlex.split(line.split("#", 1)[0])[2:]
+        k = args.index("--out")
+        args = args[:k] + args[k + 2 :]
+        args = [str(ROOT / a) if a.startswith("tests/data/") else a for a in args]
+        out["croco" if "--grid" in args else "cf"] = args
+    return out
+
+
+#: README's one-line build examples, one per family
+FAMILIES = _readme_builds()
+
+
+def test_readme_has_a_build_line_per_family():
+    assert sorted(FAMILIES) == ["cf", "croco"]
 
 
 def _build(args: list[str], out: Path, capsys) -> tuple[dict, str]:
