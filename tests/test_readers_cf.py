@@ -195,9 +195,7 @@ def _lonlat_file(path: Path, two_d: bool, names=("uo", "vo"), positive="down", l
         coords["lat"] = ("lat", lat1, {"standard_name": "latitude", "units": "degrees_north"})
         coords["lon"] = ("lon", lon1, {"standard_name": "longitude", "units": "degrees_east"})
     un, vn = names
-    ds = xr.Dataset(
-        {un: (zdims, u, {"units": "m s-1"}), vn: (zdims, v, {"units": "m s-1"})}, coords=coords
-    )
+    ds = xr.Dataset({un: (zdims, u, {"units": "m s-1"}), vn: (zdims, v, {"units": "m s-1"})}, coords=coords)
     ds.to_netcdf(path)
     return path
 

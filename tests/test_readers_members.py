@@ -27,7 +27,7 @@ def _ensemble(path: Path, dim: str = "ensemble_member", hole: bool = False) -> P
         ds = ds.isel(depth=slice(0, 3)).load()
     scale = xr.DataArray(1.0 + 0.1 * np.arange(K), dims=dim)
     for name in ("u", "v"):
-        attrs, enc = ds[name].attrs, ds[name].encoding
+        attrs = ds[name].attrs
         var = (ds[name] * scale).transpose("time", dim, "depth", "Y", "X")
         if hole and name == "u":
             var = var.copy()

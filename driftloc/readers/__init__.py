@@ -132,7 +132,14 @@ def read_members(
     n = 1 if found is None else found[1]
     layers = [
         read_layer(
-            source, depth, time, time_method, reader=reader, grid=grid, time_origin=time_origin, member=k if found else None
+            source,
+            depth,
+            time,
+            time_method,
+            reader=reader,
+            grid=grid,
+            time_origin=time_origin,
+            member=k if found else None,
         )
         for k in range(n)
     ]

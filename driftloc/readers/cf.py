@@ -82,8 +82,11 @@ def _z_dim(var: xr.DataArray, ds: xr.Dataset) -> str | None:
     if not rest:
         return None
     if len(rest) > 1:
-        raise RomsError(ds.encoding.get("source", "<dataset>"), f"{var.name!r} has dims {var.dims}: more than one "
-                        "non-horizontal dimension besides time (an ensemble member dimension is read by member)")
+        raise RomsError(
+            ds.encoding.get("source", "<dataset>"),
+            f"{var.name!r} has dims {var.dims}: more than one "
+            "non-horizontal dimension besides time (an ensemble member dimension is read by member)",
+        )
     return rest[0]
 
 

@@ -151,7 +151,9 @@ def _projected(ds: xr.Dataset, var: xr.DataArray, mapping: xr.DataArray, source:
     X, Y = np.meshgrid(xs, ys)
     lon, lat = (np.asarray(a, dtype=np.float64) for a in to_lonlat.transform(X, Y))
     if not (np.isfinite(lon).all() and np.isfinite(lat).all()):
-        raise RomsError(source, f"grid mapping {mapping.name!r} maps some {xdim}/{ydim} points to no longitude/latitude")
+        raise RomsError(
+            source, f"grid mapping {mapping.name!r} maps some {xdim}/{ydim} points to no longitude/latitude"
+        )
     step = 1e-5 if crs.is_geographic else 1.0  # one metre (or a metre's worth of degrees) along each axis
     lon_x, lat_x = to_lonlat.transform(X + step, Y)
     lon_y, lat_y = to_lonlat.transform(X, Y + step)
@@ -201,8 +203,12 @@ def _lonlat(ds: xr.Dataset, var: xr.DataArray, source: object) -> Grid:
     else:
         named = str(var.attrs.get("coordinates", "")).split()
         candidates = [ds[n] for n in named if n in ds.variables and tuple(ds[n].dims) == (ydim, xdim)]
-        lon2 = next((c for c in candidates if c.attrs.get("standard_name") == "longitude" or str(c.name) in LON_NAMES), None)
-        lat2 = next((c for c in candidates if c.attrs.get("standard_name") == "latitude" or str(c.name) in LAT_NAMES), None)
+        lon2 = next(
+            (c for c in candidates if c.attrs.get("standard_name") == "longitude" or str(c.name) in LON_NAMES), None
+        )
+        lat2 = next(
+            (c for c in candidates if c.attrs.get("standard_name") == "latitude" or str(c.name) in LAT_NAMES), None
+        )
         lon2 = lon2 if lon2 is not None else _find(ds, LON_NAMES, "longitude", (ydim, xdim))
         lat2 = lat2 if lat2 is not None else _find(ds, LAT_NAMES, "latitude", (ydim, xdim))
         if lon2 is None or lat2 is None:

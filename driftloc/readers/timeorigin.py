@@ -32,9 +32,7 @@ def with_time_origin(ds: xr.Dataset, source: object, origin: TimeLike | None) ->
             ``--time-origin``.
     """
     names = [
-        n
-        for n in ORIGIN_NAMES
-        if n in ds.variables and n in ds.dims and not np.issubdtype(ds[n].dtype, np.datetime64)
+        n for n in ORIGIN_NAMES if n in ds.variables and n in ds.dims and not np.issubdtype(ds[n].dtype, np.datetime64)
     ]
     if not names:
         return ds
@@ -55,6 +53,9 @@ def with_time_origin(ds: xr.Dataset, source: object, origin: TimeLike | None) ->
             continue
         unit = match.group(1) if match is not None else (units or "seconds")
         if match is not None:
-            warnings.warn(f"{source}: {name!r} units {units!r} replaced by '{unit} since {when}' (time origin given)", stacklevel=4)
+            warnings.warn(
+                f"{source}: {name!r} units {units!r} replaced by '{unit} since {when}' (time origin given)",
+                stacklevel=4,
+            )
         out = out.assign({name: var.assign_attrs(units=f"{unit} since {when}")})
     return out
