@@ -215,6 +215,17 @@ def test_lonlat_grids_with_common_names(tmp_path, two_d, names):
     np.testing.assert_allclose(np.median(layer.dy), dy_expected, rtol=1e-3)
 
 
+def test_longitudes_0_to_360_are_degrees_east_in_plus_minus_180(tmp_path):
+    path = _lonlat_file(tmp_path / "c.nc", False, ("water_u", "water_v"))
+    with xr.open_dataset(path) as ds:
+        ds = ds.load()
+    ds = ds.assign_coords(lon=ds.lon + 360.0)  # HYCOM writes 0..360
+    ds.to_netcdf(tmp_path / "h.nc")
+    layer = read_layer(tmp_path / "h.nc", depth=5.0)
+    np.testing.assert_allclose(layer.lon[0], np.linspace(-10.0, -7.4, 14), atol=1e-9)
+    np.testing.assert_allclose(layer.u, read_layer(path, depth=5.0).u, equal_nan=True)
+
+
 def test_z_positive_up_is_read_as_heights(tmp_path):
     layer = read_layer(_lonlat_file(tmp_path / "up.nc", False, positive="up"), depth=20.0)
     np.testing.assert_allclose(layer.u[0, 5, 5], 0.11 + 0.01 * 0.5)

@@ -12,6 +12,8 @@ Three kinds of grid, tried in this order for the velocity's last two dimensions 
 * 1-D ``latitude``/``longitude`` coordinates (a regular lon/lat grid);
 * 2-D ``latitude``/``longitude`` variables (named by ``coordinates`` or by standard name).
 
+Longitudes are returned in [-180, 180) (a 0..360 grid's 235 E is -125).
+
 The axes' directions (unit vectors east/north of the ``+X`` and ``+Y`` axes at every cell) rotate
 velocities given along the grid's axes (``x_/y_sea_water_velocity``) to east/north: on a
 projected grid from the projection one metre along each axis, otherwise from the lon/lat arrays'
@@ -222,6 +224,7 @@ def _lonlat(ds: xr.Dataset, var: xr.DataArray, source: object) -> Grid:
         kind = "lonlat-2d"
     if not (np.isfinite(lon).all() and np.isfinite(lat).all()):
         raise RomsError(source, "longitude/latitude contain non-finite values")
+    lon = (lon + 180.0) % 360.0 - 180.0  # 0..360 grids (HYCOM) as degrees east in [-180, 180)
     if np.abs(lat).max() > 90:
         raise RomsError(source, "latitude has values outside [-90, 90]: not degrees")
     x_axis = _axis_directions(lon, lat, axis=1)
