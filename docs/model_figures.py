@@ -187,7 +187,8 @@ def regions_table() -> str:
             leave = (
                 "-"
                 if not lv["cells_that_can_leave"]
-                else f"{lv['cells_that_can_leave']}, {lv['median_exit_steps']:.3g}"
+                else f"{lv['cells_that_can_leave']}, "
+                + ("nan" if lv["median_exit_steps"] is None else f"{lv['median_exit_steps']:.3g}")
             )
             default = integrator == "rk4" and rule == "sampling" and hours == 12 and r == 0.8 and edges == "open"
             cells = [

@@ -131,7 +131,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if leaving:
         print(
             f"  open edges: {leaving['cells_that_can_leave']} cells can leave the domain, "
-            f"{leaving['cells_that_leave_surely']} surely (median {leaving['median_exit_steps']:.3g} steps "
+            f"{leaving['cells_that_leave_surely']} surely (median "
+            f"{'-' if leaving['median_exit_steps'] is None else format(leaving['median_exit_steps'], '.3g')} steps "
             f"for those more likely to leave than not), mean probability {leaving['mean_exit_probability']:.2f}"
         )
     for a in summary["attractors"]:

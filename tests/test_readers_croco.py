@@ -114,3 +114,18 @@ def test_time_origin_replaces_an_existing_origin_with_a_warning(tmp_path):
     with pytest.warns(UserWarning, match="replaced by 'seconds since 2016-01-02T00:00:00'"):
         layer = read_layer(sample_path(), time_origin="2016-01-02")
     assert str(read_layer(sample_path()).times[0] + np.timedelta64(1, "D")) == str(layer.times[0])
+
+
+def test_a_model_at_rest_has_a_json_summary(tmp_path):
+    """Record 0 (no current): open edges but no cell leaves; the summary stays JSON (no NaN),
+    which PostgreSQL's JSONB column of the registry requires."""
+    import json
+
+    from driftloc.build import build_model
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = build_model(HIS, out=tmp_path / "m", grid=GRD, time_origin=ORIGIN, samples=1)
+    leaving = model.groups.summary()["leaving"]
+    assert leaving["cells_that_can_leave"] == 0 and leaving["median_exit_steps"] is None
+    json.dumps(model.groups.summary(), allow_nan=False)

@@ -144,10 +144,11 @@ class Groups:
             **({"leaving": self.leaving_summary()} if self.exit_probability is not None else {}),
         }
 
-    def leaving_summary(self) -> dict[str, float | int]:
+    def leaving_summary(self) -> dict[str, float | int | None]:
         """Open edges: how many cells can leave the domain, how many leave almost surely
         (probability >= 0.99), the mean probability of leaving over all cells and the median
-        expected steps until leaving of the cells that leave more likely than not."""
+        expected steps until leaving of the cells that leave more likely than not (``None`` when
+        no cell does: JSON has no NaN, and PostgreSQL's JSONB refuses it)."""
         a = self.exit_probability if self.exit_probability is not None else np.zeros(self.attractor.size)
         t = self.exit_time if self.exit_time is not None else np.full(a.size, np.nan)
         likely = a > 0.5
@@ -155,7 +156,7 @@ class Groups:
             "cells_that_can_leave": int((a > 0).sum()),
             "cells_that_leave_surely": int((a >= 0.99).sum()),
             "mean_exit_probability": float(a.mean()) if a.size else 0.0,
-            "median_exit_steps": float(np.median(t[likely])) if likely.any() else float("nan"),
+            "median_exit_steps": float(np.median(t[likely])) if likely.any() else None,
         }
 
 
