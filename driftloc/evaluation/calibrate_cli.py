@@ -95,14 +95,19 @@ def calibrate_model(
     """
     from driftloc.errors import DriftlocError
     from driftloc.model import make_model
-    from driftloc.roms import read_layer
+    from driftloc.readers import read_layer
 
     meta = model.meta
     if meta.time_mean_window is not None:
         raise DriftlocError(
             "a --time-mean model cannot be rebuilt per r here; calibrate the frozen or time-varying build"
         )
-    layer = read_layer(roms, depth=meta.depth, time=None if meta.time_varying else meta.frozen_time)
+    layer = read_layer(
+        roms,
+        depth=meta.depth,
+        time=None if meta.time_varying else meta.frozen_time,
+        reader=(meta.forecast or {}).get("reader"),  # the reader the model was built with, when recorded
+    )
     if not meta.time_varying:
         layer = layer.select_record(0)
     options: dict[str, Any] = {

@@ -104,7 +104,7 @@ def _cli_evaluate(args: argparse.Namespace) -> int:
         truth = tuple(t.strip() for t in str(args.truth).split(",") if t.strip())
         layer = None
         if args.truth_roms:
-            from driftloc.roms import read_layer
+            from driftloc.readers import read_layer  # any reader's files, picked from the content
 
             depth = mdl.meta.depth if args.depth is None else args.depth
             from driftloc.roms import expand_sources
