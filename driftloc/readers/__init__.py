@@ -22,8 +22,10 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Literal
 
+import numpy as np
 import xarray as xr
 
+from driftloc.errors import RomsError
 from driftloc.layer import Layer
 from driftloc.readers.base import Bound, Reader, ReadOptions
 from driftloc.readers.members import member_dimension
@@ -54,8 +56,6 @@ def _first(source: Source) -> PathLike | xr.Dataset:
         return source
     items = list(source)
     if not items:
-        from driftloc.errors import RomsError
-
         raise RomsError("<no files>", "no forecast files given")
     return items[0]
 
@@ -145,8 +145,6 @@ def read_members(
     ]
     if n == 1:
         return layers
-    import numpy as np
-
     land = np.logical_or.reduce([lay.land for lay in layers])
     return [
         replace(lay, land=land, u=np.where(land[None], np.nan, lay.u), v=np.where(land[None], np.nan, lay.v))
