@@ -101,7 +101,7 @@ def count_members(source: Source, *, grid: PathLike | xr.Dataset | None = None) 
     first = _first(source)
     if isinstance(first, xr.Dataset):
         return member_dimension(with_grid(first, grid))
-    ds = open_roms(local_or_dap(first))
+    ds = open_roms(local_or_dap(first), lazy=True)
     try:
         return member_dimension(ds)
     finally:

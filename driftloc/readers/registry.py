@@ -56,7 +56,7 @@ def choose_reader(
         return get_reader(reader), f"--reader {reader}"
     if isinstance(source, xr.Dataset):
         return detect_reader(with_grid(source, grid), source.encoding.get("source", "<dataset>"))
-    ds = open_roms(local_or_dap(source))
+    ds = open_roms(local_or_dap(source), lazy=True)  # names and attributes only
     try:
         return detect_reader(with_grid(ds, grid), os.fspath(source))
     finally:

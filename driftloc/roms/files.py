@@ -18,23 +18,24 @@ _GLOB_CHARS = frozenset("*?[")
 OPENDAP_WHOLE_RECORDS = 24
 
 
-def open_roms(path: PathLike, chunks: dict[str, int] | None = None) -> xr.Dataset:
+def open_roms(path: PathLike, chunks: dict[str, int] | None = None, *, lazy: bool = False) -> xr.Dataset:
     """Open one ROMS NetCDF file lazily (times left undecoded, packing and fill values decoded);
     a :class:`RomsError` naming the file when it is missing or not readable NetCDF.
 
     ``chunks`` (e.g. ``{"ocean_time": 1}``) backs the variables with dask arrays. ``path`` may
     be a URL (see :mod:`driftloc.roms.remote`): an OPeNDAP dataset is opened remotely with the
-    netCDF4 engine, an HTTP(S) or S3 file is read from the local cache.
+    netCDF4 engine, an HTTP(S) or S3 file is read from the local cache. ``lazy`` keeps a small
+    OPeNDAP dataset remote too (for looking at its variables and attributes only).
     """
     if is_url(path):
         url = os.fspath(path)
         if not is_opendap(url):
-            return open_roms(fetch(url).path, chunks)
+            return open_roms(fetch(url).path, chunks, lazy=lazy)
         try:
             ds = xr.open_dataset(dap_url(url), engine="netcdf4", decode_times=False, mask_and_scale=True, chunks=chunks)
             # a few records (a NOAA OFS file holds one): read whole variables, one request each;
             # longer series (aggregations) by record hyperslabs, as the reader asks
-            return ds.load() if _n_records(ds) <= OPENDAP_WHOLE_RECORDS else ds
+            return ds.load() if not lazy and _n_records(ds) <= OPENDAP_WHOLE_RECORDS else ds
         except Exception as exc:  # netCDF-C reports DAP failures as OSError, KeyError, ...
             raise RomsError(path, f"cannot open OPeNDAP dataset ({type(exc).__name__}: {exc})") from exc
     p = Path(path)
