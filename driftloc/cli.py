@@ -53,6 +53,10 @@ def cmd_build(args: argparse.Namespace) -> int:
         out=args.out,
         name=args.name,
         log=_eprint,
+        reader=args.reader,
+        grid=args.grid,
+        time_origin=args.time_origin,
+        member=args.member,
     )
     out = {"path": str(model.path), "checksum": model.checksum, **model.groups.summary()}
     if model.metastable is not None:
@@ -127,7 +131,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if leaving:
         print(
             f"  open edges: {leaving['cells_that_can_leave']} cells can leave the domain, "
-            f"{leaving['cells_that_leave_surely']} surely (median {leaving['median_exit_steps']:.3g} steps "
+            f"{leaving['cells_that_leave_surely']} surely (median "
+            f"{'-' if leaving['median_exit_steps'] is None else format(leaving['median_exit_steps'], '.3g')} steps "
             f"for those more likely to leave than not), mean probability {leaving['mean_exit_probability']:.2f}"
         )
     for a in summary["attractors"]:
@@ -186,11 +191,13 @@ def cmd_localize(args: argparse.Namespace) -> int:
             _eprint(f"track of {track.n_points} points written to {args.out}")
         else:
             print(text)
+    from driftloc.geo import format_position
+
     last = -1
     left_at = None if track.outside is None else track.outside.left_at
     left = "" if left_at is None else f", left the domain at {left_at}"
     _eprint(
-        f"log {log.log_id}: {log.n_steps} readings -> end at {track.lat[last]:.4f} N {track.lon[last]:.4f} E "
+        f"log {log.log_id}: {log.n_steps} readings -> end at {format_position(track.lat[last], track.lon[last])} "
         f"(cell {int(track.cells[last])}, region {None if track.regions is None else track.regions.final}, posterior {track.posterior[last]:.2f}, "
         f"90% region {track.credible.area_km2[last]:.0f} km2{left})"
     )
@@ -221,6 +228,37 @@ class _Parser(argparse.ArgumentParser):
         if self.hint and "--roms" in message:
             message = f"{message}; {self.hint}"
         super().error(message)
+
+
+def _forecast_options(b: argparse.ArgumentParser) -> None:
+    """``--reader``, ``--grid``, ``--time-origin``, ``--member``: how the forecast files are read."""
+    b.add_argument(
+        "--reader",
+        default=None,
+        metavar="NAME",
+        help="forecast layout: roms (native ROMS), croco, cf (CF gridded currents: uo/vo, water_u/water_v, "
+        "eastward_sea_water_velocity, x_/y_sea_water_velocity on a grid_mapping); default: picked from the "
+        "file's content (the build says which)",
+    )
+    b.add_argument(
+        "--grid",
+        default=None,
+        metavar="FILE",
+        help="separate grid file holding coordinates, masks, angle, pm/pn (CROCO *_grd.nc, ROMS files without coordinates)",
+    )
+    b.add_argument(
+        "--time-origin",
+        default=None,
+        metavar="ISO",
+        help="calendar origin of a time axis given since initialization (CROCO: units 'second'), e.g. 2016-01-01T00:00",
+    )
+    b.add_argument(
+        "--member",
+        type=int,
+        default=None,
+        metavar="K",
+        help="ensemble member to build from (a file with an ensemble_member/realization dimension; default 0)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -298,6 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="hours a frozen model's record (or time mean) stands for: the end of its valid window (default 24); "
         "a time-varying model covers exactly its steps",
     )
+    _forecast_options(b)
     b.add_argument("--name", default=None, help="model name (default: from the file name and depth)")
     b.add_argument("--out", required=True, help="output model directory")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON line")
