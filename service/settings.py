@@ -6,7 +6,7 @@ import json
 import logging
 import os
 from collections.abc import Mapping
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -328,7 +328,7 @@ def warn_deprecated(settings: Settings, logger: logging.Logger) -> None:
         _warn_once(message, logger)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _warn_once(message: str, logger: logging.Logger) -> None:
     logger.warning("%s (see docs/service.md#configuration)", message)
 
