@@ -42,19 +42,20 @@ MAX_LINES = 700
 Kind = Literal["module", "function", "type-checking"]
 
 _CORE = "driftloc"  # the core's top-level modules: cellmap, cells, model, log, geo, ...
-_SCIENCE = (_CORE, "driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftloc.roms")
+_SCIENCE = (_CORE, "driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftloc.readers", "driftloc.roms")
 
 #: unit -> the other units its modules may import (a unit always imports itself). A unit is a
 #: package, or a module listed here on its own (the service's top-level layers, driftloc.demo).
 ALLOWED: dict[str, tuple[str, ...]] = {
     # the science core
-    _CORE: ("driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftloc.roms"),
+    _CORE: ("driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftloc.readers", "driftloc.roms"),
     "driftloc.analysis": (_CORE,),
     "driftloc.flow": (_CORE,),
     "driftloc.roms": (_CORE,),
+    "driftloc.readers": (_CORE, "driftloc.roms"),  # the forecast layouts (ROMS, CF, CROCO, ensembles)
     "driftloc.hmm": (_CORE, "driftloc.analysis", "driftloc.hmm.kernels"),
     "driftloc.hmm.kernels": ("driftloc.hmm",),
-    "driftloc.calibration": (_CORE, "driftloc.hmm", "driftloc.roms"),
+    "driftloc.calibration": (_CORE, "driftloc.hmm", "driftloc.readers"),
     # the evaluation, above the core; only the command line (demo) uses it
     "driftloc.evaluation": (*_SCIENCE, "driftloc.calibration", "driftloc.evaluation.methods",
                             "driftloc.evaluation.report", "driftloc.evaluation.truth"),
