@@ -101,7 +101,7 @@ def test_cli_writes_a_new_model_version_with_the_fit(fleet, tmp_path, monkeypatc
     # modules are imported first: driftloc.build binds read_layer when imported, and would keep
     # the stand-in for every later test
     build_parser()
-    monkeypatch.setattr("driftloc.roms.read_layer", lambda *a, **k: layer)
+    monkeypatch.setattr("driftloc.readers.read_layer", lambda *a, **k: layer)  # what calibrate_model reads with
     rc = main(
         [
             "calibrate",

@@ -36,11 +36,11 @@ def test_a_log_whose_processing_keeps_failing_is_tried_a_bounded_number_of_times
     calls = []
     real = pipeline.localize
 
-    def crashing(hmm, compass_log, **kw):
+    def crashing(hmm, compass_log, *args, **kw):
         if compass_log.log_id == "crashing":
             calls.append(1)
             raise RuntimeError("a bug in the localization")
-        return real(hmm, compass_log, **kw)
+        return real(hmm, compass_log, *args, **kw)
 
     monkeypatch.setattr(pipeline, "localize", crashing)
     if how == "dies":  # killed mid-way: nobody gives the lease back, it expires
