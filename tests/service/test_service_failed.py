@@ -31,11 +31,11 @@ def _crash_log(monkeypatch, log_id: str) -> list[int]:
     calls: list[int] = []
     real = pipeline.localize
 
-    def crashing(hmm, compass_log, **kw):
+    def crashing(hmm, compass_log, *args, **kw):
         if compass_log.log_id == log_id:
             calls.append(1)
             raise RuntimeError("a bug in the localization")
-        return real(hmm, compass_log, **kw)
+        return real(hmm, compass_log, *args, **kw)
 
     monkeypatch.setattr(pipeline, "localize", crashing)
     return calls
