@@ -141,37 +141,42 @@ def test_catalogue_source_lists_the_opendap_datasets_and_queues_them(tmp_path, f
             assert w.scan() == []
 
 
-def test_rebuild_cli_watches_an_s3_prefix_once_per_new_cycle(s3, tmp_path):
+def test_rebuild_cli_watches_an_s3_prefix_once_per_new_cycle(s3, tmp_path, monkeypatch, capsys):
+    """``driftloc-service rebuild --watch s3://... --once``, run as a new command each time (the
+    command's main in this process, settings read afresh from the environment: a separate
+    process would add only its start-up; the service's CLI start-up itself is tested in
+    test_service_cli.py)."""
     import json
     import os
-    import subprocess
-    import sys
-    from pathlib import Path
+
+    from service.cli.main import main
+    from service.settings import get_settings
 
     _put(s3, ofs_key("wcofs", "20241017", 3, "n", 1), SAMPLE.read_bytes())
-    root = Path(__file__).resolve().parents[2]
-    env = {k: v for k, v in os.environ.items() if not k.startswith("DRIFTLOC_")}
-    env.update(
-        PYTHONPATH=str(root),
-        DRIFTLOC_DATABASE_URL=f"sqlite:///{tmp_path / 'fleet.db'}",
-        DRIFTLOC_MODEL_DIR=str(tmp_path / "models"),
-        DRIFTLOC_BOOTSTRAP_SAMPLE="false",
-        DRIFTLOC_S3_ENDPOINT_URL=os.environ["DRIFTLOC_S3_ENDPOINT_URL"],
-        DRIFTLOC_CACHE_DIR=str(tmp_path / "cache"),
-    )
-    cmd = [
-        sys.executable, "-m", "service.cli",
+    for name in [k for k in os.environ if k.startswith("DRIFTLOC_")]:
+        if name not in ("DRIFTLOC_S3_ENDPOINT_URL", "DRIFTLOC_CACHE_DIR"):
+            monkeypatch.delenv(name)
+    monkeypatch.setenv("DRIFTLOC_DATABASE_URL", f"sqlite:///{tmp_path / 'fleet.db'}")
+    monkeypatch.setenv("DRIFTLOC_MODEL_DIR", str(tmp_path / "models"))
+    monkeypatch.setenv("DRIFTLOC_BOOTSTRAP_SAMPLE", "false")
+    monkeypatch.chdir(tmp_path)
+    watch = [
         "rebuild", "--watch", "s3://noaa-nos-ofs-pds/wcofs/netcdf", "--lookback-days", "-1",
         "--match", "*.fields.*.nc", "--series", "--once", "--queue-only",
     ]  # fmt: skip
 
-    migrate = [sys.executable, "-m", "service.cli", "migrate"]
-    subprocess.run(migrate, capture_output=True, env=env, cwd=tmp_path, timeout=300, check=True)
+    def run(argv: list[str]) -> str:
+        get_settings.cache_clear()  # each command reads the environment, as a new process would
+        try:
+            assert main(argv) == 0, capsys.readouterr().err
+        finally:
+            get_settings.cache_clear()
+        return capsys.readouterr().out
+
+    run(["migrate"])
 
     def look() -> list[int]:
-        run = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300, check=False)
-        assert run.returncode == 0, run.stderr
-        return json.loads(run.stdout.strip().splitlines()[-1])["queued"]
+        return json.loads(run(watch).strip().splitlines()[-1])["queued"]
 
     assert len(look()) == 1
     assert look() == [], "a restarted watcher remembers the cycle in the database"
