@@ -8,13 +8,16 @@ arrays of shape ``(ny, nx)``; velocities are already rotated to east/north.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
 from numpy.typing import NDArray
 from scipy import ndimage
 
 from driftloc.geo import LocalProjection
+
+if TYPE_CHECKING:  # xarray only for to_dataset: the chain and the HMM load without it
+    import xarray as xr
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +76,8 @@ class Layer:
 
     def to_dataset(self) -> xr.Dataset:
         """The layer as an xarray Dataset with dims ``(time, eta, xi)`` (for users and plots)."""
+        import xarray as xr
+
         dims2 = ("eta", "xi")
         return xr.Dataset(
             {

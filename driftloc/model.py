@@ -4,7 +4,8 @@ Layout of a model directory (format version :data:`FORMAT_VERSION`)::
 
     model.json     metadata (ModelMeta), the analysis summary, the metastable regions' figures
                    and the sha256 of every other file
-    cells.nc       per-cell geometry, velocities and analysis (NetCDF via xarray), grid shape
+    cells.nc       per-cell geometry, velocities and analysis (NetCDF written by xarray, read
+                   with netCDF4 alone: loading a model does not import xarray), grid shape
     absorption.npz absorption probabilities, sparse (N, g) CSR
     metastable.npz per-cell metastable region, membership and exit probabilities (version 2)
     P_000.npz ...  one scipy.sparse CSR transition matrix per step (per record in models
@@ -25,17 +26,17 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
 import uuid
 from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
-import xarray as xr
 
 from driftloc.analysis import Groups, Metastable, Region, TransientGroup, analyze, metastable_regions
 from driftloc.analysis.metastable import MIN_CELLS
@@ -44,6 +45,9 @@ from driftloc.cells import CellGrid
 from driftloc.errors import ModelError
 from driftloc.geo import LocalProjection
 from driftloc.timeline import iso as _iso
+
+if TYPE_CHECKING:  # xarray writes cells.nc; reading it needs netCDF4 only
+    import xarray as xr
 
 FORMAT_VERSION = 2
 #: versions this driftloc reads (1: before the metastable regions)
@@ -234,6 +238,8 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
 
 
 def _cells_dataset(model: Model) -> xr.Dataset:
+    import xarray as xr
+
     ch, g, gr = model.chain, model.chain.grid, model.groups
     ds = xr.Dataset(
         {
@@ -276,6 +282,50 @@ def _cells_dataset(model: Model) -> xr.Dataset:
     if gr.exit_time is not None:
         ds["exit_time"] = ("cell", gr.exit_time, {"units": "steps"})
     return ds
+
+
+#: CF time units as xarray writes them: ``<unit> since <reference>``
+_TIME_UNITS = re.compile(r"^\s*(\w+)\s+since\s+(.+?)\s*$")
+_UNIT_NS = {
+    "days": 86_400 * 10**9, "hours": 3_600 * 10**9, "minutes": 60 * 10**9, "seconds": 10**9,
+    "milliseconds": 10**6, "microseconds": 10**3, "nanoseconds": 1,
+}
+_NAT = np.iinfo(np.int64).min
+
+
+def _decode_times(values: np.ndarray, units: str) -> np.ndarray:
+    """``datetime64[ns]`` of CF ``values`` in ``units`` (``"hours since 2024-10-17 01:00:00"``);
+    the int64 minimum (xarray's NaT) decodes to NaT."""
+    m = _TIME_UNITS.match(units)
+    if m is None or m.group(1) not in _UNIT_NS:
+        raise ValueError(f"record_time units {units!r} are not '<days|hours|...> since <time>'")
+    ref = np.datetime64(m.group(2).replace(" ", "T", 1), "ns")
+    raw = np.asarray(values)
+    nat = raw == _NAT if raw.dtype.kind in "iu" else ~np.isfinite(raw)
+    step = _UNIT_NS[m.group(1)]
+    if raw.dtype.kind in "iu":
+        offsets = np.where(nat, 0, raw).astype(np.int64) * step
+    else:
+        offsets = np.round(np.where(nat, 0.0, raw) * step).astype(np.int64)
+    out = ref + offsets.astype("timedelta64[ns]")
+    out[nat] = np.datetime64("NaT", "ns")
+    return out
+
+
+def _read_cells(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The variables of a model's ``cells.nc`` by name as numpy arrays (fill values as written:
+    NaN for floats, as xarray writes them; ``record_time`` decoded to ``datetime64[ns]``) and
+    its global attributes."""
+    import netCDF4
+
+    cells: dict[str, np.ndarray] = {}
+    with netCDF4.Dataset(path) as nc:
+        nc.set_auto_mask(False)
+        attrs = {name: nc.getncattr(name) for name in nc.ncattrs()}
+        for name, var in nc.variables.items():
+            data = np.asarray(var[...])
+            cells[name] = _decode_times(data, var.getncattr("units")) if name == "record_time" else data
+    return cells, attrs
 
 
 def save_model(model: Model, out_dir: str | os.PathLike[str]) -> Model:
@@ -400,8 +450,7 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
         if sha256_file(f) != digest:
             raise ModelError(f"{p}: checksum mismatch for {name}: the file is corrupt or was modified")
     try:
-        with xr.open_dataset(p / CELLS_FILE, engine="netcdf4") as ds:
-            ds = ds.load()
+        ds, attrs = _read_cells(p / CELLS_FILE)
         mats = tuple(sp.load_npz(p / f"P_{k:03d}.npz").tocsr() for k in range(len(meta.record_times)))
         absorption = sp.load_npz(p / ABSORPTION_FILE).tocsr() if ABSORPTION_FILE in files else None
         metastable = (
@@ -411,26 +460,26 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
         )
     except Exception as exc:  # checksums matched, so this is an incompatible writer
         raise ModelError(f"{p}: cannot read model data ({type(exc).__name__}: {exc})") from exc
-    proj = LocalProjection(float(ds.attrs["proj_lon0"]), float(ds.attrs["proj_lat0"]))
+    proj = LocalProjection(float(attrs["proj_lon0"]), float(attrs["proj_lat0"]))
     grid = CellGrid(
-        shape=(int(ds.attrs["ny"]), int(ds.attrs["nx"])),
-        index=ds["index"].values.astype(np.int64),
-        lon=ds["lon"].values,
-        lat=ds["lat"].values,
-        x=ds["x"].values,
-        y=ds["y"].values,
-        dx=ds["dx"].values,
-        dy=ds["dy"].values,
+        shape=(int(attrs["ny"]), int(attrs["nx"])),
+        index=ds["index"].astype(np.int64),
+        lon=ds["lon"],
+        lat=ds["lat"],
+        x=ds["x"],
+        y=ds["y"],
+        dx=ds["dx"],
+        dy=ds["dy"],
         projection=proj,
-        grid_x=ds["grid_x"].values if "grid_x" in ds else None,
-        grid_y=ds["grid_y"].values if "grid_y" in ds else None,
+        grid_x=ds["grid_x"] if "grid_x" in ds else None,
+        grid_y=ds["grid_y"] if "grid_y" in ds else None,
     )
     chain = Chain(
         grid=grid,
         P=mats,
-        u=ds["u"].values,
-        v=ds["v"].values,
-        times=ds["record_time"].values.astype("datetime64[s]"),
+        u=ds["u"],
+        v=ds["v"],
+        times=ds["record_time"].astype("datetime64[s]"),
         dt=meta.dt,
         r=meta.r,
         rule=meta.rule,
@@ -439,13 +488,13 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
         depth=meta.depth,
         integrator=meta.integrator,
         edges=meta.edges,
-        exit=tuple(np.asarray(e, dtype=np.float64) for e in ds["exit"].values) if "exit" in ds else (),
+        exit=tuple(np.asarray(e, dtype=np.float64) for e in ds["exit"]) if "exit" in ds else (),
         valid_until=(np.datetime64(meta.valid_to.rstrip("Z"), "s") if meta.valid_to else np.datetime64("NaT", "s")),
     )
     groups = Groups(
-        attractor=ds["attractor"].values.astype(np.int32),
-        group=ds["group"].values.astype(np.int32),
-        attractor_sizes=ds["attractor_sizes"].values.astype(np.int64),
+        attractor=ds["attractor"].astype(np.int32),
+        group=ds["group"].astype(np.int32),
+        attractor_sizes=ds["attractor_sizes"].astype(np.int64),
         transient_groups=tuple(
             TransientGroup(
                 domiciles=tuple(int(d) for d in t["domiciles"]),
@@ -454,12 +503,12 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
             )
             for t in doc.get("transient_groups", [])
         ),
-        domiciles=ds["domiciles"].values.astype(np.uint64),
+        domiciles=ds["domiciles"].astype(np.uint64),
         absorption=absorption,
-        time_to_absorption=ds["time_to_absorption"].values if "time_to_absorption" in ds else None,
-        n_scc=int(ds.attrs["n_scc"]),
-        exit_probability=ds["exit_probability"].values if "exit_probability" in ds else None,
-        exit_time=ds["exit_time"].values if "exit_time" in ds else None,
+        time_to_absorption=ds["time_to_absorption"] if "time_to_absorption" in ds else None,
+        n_scc=int(attrs["n_scc"]),
+        exit_probability=ds["exit_probability"] if "exit_probability" in ds else None,
+        exit_time=ds["exit_time"] if "exit_time" in ds else None,
     )
     return Model(chain=chain, groups=groups, meta=meta, path=p.resolve(), checksum=checksum, metastable=metastable)
 

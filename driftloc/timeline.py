@@ -9,6 +9,8 @@ water does, and time advances at the drifter's pace whatever the record spacing.
 
 * :func:`step_starts` decides the steps a series of records can serve, or refuses it (no record
   times, too short for one step, or a gap longer than a step) with an error naming the source;
+* :func:`window_weights` are the records' weights in the time integral of their linear
+  interpolant over a window (also behind ROMS time means, :func:`driftloc.roms.time_mean`);
 * :func:`step_mean_weights` are the weights of the records in a step's time mean (the chain's
   per-step velocity, e.g. for the ``"flow"`` emission);
 * :func:`nearest_step` / :func:`schedule` give the matrix that serves a time: the one whose step
@@ -33,7 +35,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from driftloc.errors import LogError, RomsError
-from driftloc.roms.timemean import window_weights
 
 ValidityPolicy = Literal["hold", "refuse"]
 #: what to do with log steps outside the time a chain covers (``"hold"`` is the default)
@@ -110,6 +111,26 @@ def step_starts(record_times: NDArray[np.datetime64], dt: float, source: str = "
         )
     n = span // step
     return times[0] + (np.arange(n, dtype=np.int64) * step).astype("timedelta64[s]")
+
+
+def window_weights(times_s: NDArray[np.float64], start_s: float, end_s: float) -> NDArray[np.float64]:
+    """Weights (seconds) of records at increasing ``times_s`` in the integral over
+    ``[start_s, end_s]`` of their piecewise-linear interpolant; they sum to ``end_s - start_s``
+    when the records cover the window. Shape ``times_s.shape``."""
+    t = np.asarray(times_s, dtype=np.float64)
+    w = np.zeros(t.shape, dtype=np.float64)
+    if t.size < 2:
+        return w
+    t0, t1 = t[:-1], t[1:]
+    span = t1 - t0
+    a = np.clip(t0, start_s, end_s)
+    b = np.clip(t1, start_s, end_s)
+    # on [t0, t1] the left record's hat is (t1 - t)/span, the right one's (t - t0)/span
+    left = ((t1 - a) ** 2 - (t1 - b) ** 2) / (2 * span)
+    right = ((b - t0) ** 2 - (a - t0) ** 2) / (2 * span)
+    w[:-1] += left
+    w[1:] += right
+    return w
 
 
 def step_mean_weights(record_times: NDArray[np.datetime64], start: np.datetime64, dt: float) -> NDArray[np.float64]:

@@ -80,3 +80,33 @@ def test_save_replaces_atomically(wcofs_model, tmp_path):
     assert first.path == second.path
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "m"]
     assert leftovers == []
+
+
+def test_cells_file_reads_as_xarray_decodes_it(wcofs_model, tmp_path):
+    """load_model reads cells.nc with netCDF4 alone (no xarray import): every variable and
+    attribute must come out as xarray decodes the file it wrote, record times included."""
+    import xarray as xr
+
+    from driftloc.model import CELLS_FILE, _read_cells
+
+    def same_as_xarray(path):
+        cells, attrs = _read_cells(path)
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            assert set(cells) == set(ds.variables)
+            for name in ds.variables:
+                np.testing.assert_array_equal(cells[name], ds[name].values, err_msg=name)
+                assert cells[name].dtype == ds[name].dtype, name
+            assert attrs == ds.attrs
+        return cells
+
+    same_as_xarray(wcofs_model.path / CELLS_FILE)
+    # record times as xarray encodes other spacings: minutes, sub-second, a missing time (NaT)
+    for times in (
+        ["2024-10-17T01:00", "2024-10-17T02:30", "2024-10-18T13:00"],
+        ["2024-10-17T01:00:00.5"],
+        ["NaT"],
+        ["2024-10-17T00:00", "2024-10-17T12:00"],
+    ):
+        path = tmp_path / "t.nc"
+        xr.Dataset({"record_time": ("record", np.array(times, dtype="datetime64[ns]"))}).to_netcdf(path, engine="netcdf4")
+        assert same_as_xarray(path)["record_time"].dtype == np.dtype("datetime64[ns]")

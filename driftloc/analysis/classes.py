@@ -26,16 +26,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
 import scipy.sparse as sp
-import xarray as xr
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
 
 from driftloc.analysis.absorption import absorption_probabilities
 from driftloc.cells import CellGrid
+
+if TYPE_CHECKING:  # xarray only for groups_dataset: loading a model and the HMM go without it
+    import xarray as xr
 
 KIND_EXCLUDED, KIND_ATTRACTOR, KIND_DOMAIN, KIND_BOUNDARY = 0, 1, 2, 3
 #: exit probabilities at or below this are rounding, not leaving (no exit time is given)
@@ -440,6 +443,8 @@ def groups_dataset(grid: CellGrid, groups: Groups, max_dense: int = 50_000_000) 
     (attractor, eta, xi; only when g x N <= ``max_dense``), ``likely_attractor`` and its
     probability, and ``time_to_absorption`` (steps).
     """
+    import xarray as xr
+
     dims = ("eta", "xi")
     data = {
         "kind": (

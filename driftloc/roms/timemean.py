@@ -12,31 +12,11 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from numpy.typing import NDArray
 
 from driftloc.errors import RomsError
 from driftloc.layer import Layer
 from driftloc.roms.times import TimeLike, as_datetime64, seconds
-
-
-def window_weights(times_s: NDArray[np.float64], start_s: float, end_s: float) -> NDArray[np.float64]:
-    """Weights (seconds) of records at increasing ``times_s`` in the integral over
-    ``[start_s, end_s]`` of their piecewise-linear interpolant; they sum to ``end_s - start_s``
-    when the records cover the window. Shape ``times_s.shape``."""
-    t = np.asarray(times_s, dtype=np.float64)
-    w = np.zeros(t.shape, dtype=np.float64)
-    if t.size < 2:
-        return w
-    t0, t1 = t[:-1], t[1:]
-    span = t1 - t0
-    a = np.clip(t0, start_s, end_s)
-    b = np.clip(t1, start_s, end_s)
-    # on [t0, t1] the left record's hat is (t1 - t)/span, the right one's (t - t0)/span
-    left = ((t1 - a) ** 2 - (t1 - b) ** 2) / (2 * span)
-    right = ((b - t0) ** 2 - (a - t0) ** 2) / (2 * span)
-    w[:-1] += left
-    w[1:] += right
-    return w
+from driftloc.timeline import window_weights
 
 
 def time_mean(layer: Layer, start: TimeLike | None, hours: float) -> Layer:
