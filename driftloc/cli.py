@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NoReturn
 
-from driftloc.errors import DriftlocError
+from driftloc.errors import DriftlocError, LogError
 
 
 def _eprint(*args: object) -> None:
@@ -142,12 +144,74 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def cmd_localize(args: argparse.Namespace) -> int:
-    from driftloc.hmm import Emission, localize
-    from driftloc.log import load_log
+    """``driftloc localize``: one log as before, or several logs (files, directories of ``*.json``)
+    in one process, each track written into the ``--out`` directory as ``<log name>.geojson``
+    (``.nc`` with ``--format netcdf``). A log that fails is reported and the others go on; the
+    exit status is then 2."""
     from driftloc.model import load_model
 
+    logs = _log_files(args.log)
+    into_dir = (
+        len(logs) > 1
+        or any(os.path.isdir(item) for item in args.log)
+        or (args.out is not None and os.path.isdir(args.out))
+    )
+    if not into_dir:
+        model = load_model(args.model)
+        return _localize_log(args, model, logs[0], args.out)
+    outs = _outputs_in(args.out, logs, ".nc" if args.format == "netcdf" else ".geojson")
     model = load_model(args.model)
-    log = load_log(args.log)
+    failed = 0
+    for path, out in zip(logs, outs, strict=True):
+        try:
+            _localize_log(args, model, path, out)
+        except (DriftlocError, FileNotFoundError) as exc:
+            failed += 1
+            message = str(exc) if path in str(exc) else f"{path}: {exc}"
+            _eprint(f"driftloc localize: error: {message}")
+    _eprint(f"{len(logs) - failed} of {len(logs)} logs localized, tracks in {args.out}")
+    return 2 if failed else 0
+
+
+def _log_files(given: Sequence[str]) -> list[str]:
+    """The log files ``--log`` names: files as given, directories as their ``*.json`` files in
+    name order (a directory without any is an error)."""
+    files: list[str] = []
+    for item in given:
+        if os.path.isdir(item):
+            found = sorted(str(p) for p in Path(item).glob("*.json") if p.is_file() and not p.name.startswith("."))
+            if not found:
+                raise LogError(f"{item}: a directory without compass logs (*.json)")
+            files.extend(found)
+        else:
+            files.append(item)
+    return files
+
+
+def _outputs_in(out: str | None, logs: Sequence[str], suffix: str) -> list[str]:
+    """``out/<log name><suffix>`` for each of ``logs``; ``out`` is created. Two logs of one name
+    (from two directories) are refused: one track would overwrite the other."""
+    if out is None:
+        raise LogError("several logs need --out DIR: each track is written there as <log name>.geojson")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise LogError(f"--out {out} is a file: with several logs it names a directory for the tracks")
+    names = [Path(log).stem + suffix for log in logs]
+    seen: dict[str, str] = {}
+    for log, name in zip(logs, names, strict=True):
+        if name in seen:
+            raise LogError(f"logs {seen[name]} and {log} would both be written to {name}: rename one")
+        seen[name] = log
+    os.makedirs(out, exist_ok=True)
+    return [os.path.join(out, name) for name in names]
+
+
+def _localize_log(args: argparse.Namespace, model, log_path: str, out: str | None) -> int:  # noqa: ANN001 - driftloc.model.Model
+    """Localize the log at ``log_path`` on ``model`` with the command's options; write its track to
+    ``out`` (NetCDF for a .nc/.nc4 name, else GeoJSON; stdout when ``None``)."""
+    from driftloc.hmm import Emission, localize
+    from driftloc.log import load_log
+
+    log = load_log(log_path)
     q = args.q if args.q is not None else (model.meta.compass_q if model.meta.compass_q is not None else 0.8)
     emission = Emission(kind=args.emission, q=q)
     track = localize(
@@ -165,22 +229,22 @@ def cmd_localize(args: argparse.Namespace) -> int:
     )
     for warning in track.warnings:  # the validity warning is one of them
         _eprint(f"warning: {warning}")
-    if args.out and _is_netcdf(args.out):
+    if out and _is_netcdf(out):
         from driftloc.trajectory_nc import TrajectoryMetadata, write_trajectory_netcdf
 
         write_trajectory_netcdf(
             track,
-            args.out,
+            out,
             end_fix=log.end is not None,
             metadata=TrajectoryMetadata.from_model(model.meta, declination_deg=track.declination_deg),
         )
-        _eprint(f"track of {track.n_points} points written to {args.out} (CF-1.10 trajectory NetCDF)")
+        _eprint(f"track of {track.n_points} points written to {out} (CF-1.10 trajectory NetCDF)")
     else:
         text = json.dumps(track.to_geojson(), indent=2)
-        if args.out:
-            with open(args.out, "w", encoding="utf-8") as f:
+        if out:
+            with open(out, "w", encoding="utf-8") as f:
                 f.write(text + "\n")
-            _eprint(f"track of {track.n_points} points written to {args.out}")
+            _eprint(f"track of {track.n_points} points written to {out}")
         else:
             print(text)
     last = -1
@@ -219,7 +283,11 @@ class _Parser(argparse.ArgumentParser):
         super().error(message)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``driftloc`` parser with every subcommand, or only what ``command`` needs: the plugin
+    modules (:data:`PLUGINS`) are imported only for their own command or when the command is not
+    known yet (``driftloc -h``, a typo), so ``driftloc localize`` does not import the evaluation,
+    matplotlib or dask."""
     p = argparse.ArgumentParser(
         prog="driftloc", description="Localize underwater drifters from compass logs and ROMS currents."
     )
@@ -309,12 +377,28 @@ def build_parser() -> argparse.ArgumentParser:
 
     lo = sub.add_parser("localize", help="most likely track of a drifter from its compass log")
     lo.add_argument("--model", required=True, help="model directory")
-    lo.add_argument("--log", required=True, help="compass log (JSON)")
+    lo.add_argument(
+        "--log",
+        required=True,
+        action="extend",
+        nargs="+",
+        metavar="LOG",
+        help="compass log (JSON); several (--log A.json B.json, or --log once per log) or a directory of *.json "
+        "logs are localized in one process, each track into the --out directory",
+    )
     lo.add_argument(
         "--out",
         default=None,
         help="write the track here: a CF-1.10 trajectory NetCDF for a .nc/.nc4 name, else a GeoJSON Feature "
-        "(default: GeoJSON on stdout)",
+        "(default: GeoJSON on stdout); with several logs, or when it is a directory: the directory the tracks "
+        "go to, one <log name>.geojson per log",
+    )
+    lo.add_argument(
+        "--format",
+        default="geojson",
+        choices=["geojson", "netcdf"],
+        help="file format of the tracks written into an --out directory (default geojson; netcdf writes "
+        "<log name>.nc); a single --out file takes its format from its name",
     )
     lo.add_argument(
         "--start",
@@ -357,17 +441,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     lo.set_defaults(func=cmd_localize)
 
-    for module in _PLUGINS:
-        __import__(module, fromlist=["add_cli"]).add_cli(sub)
+    if command not in sub.choices:
+        for name, module in PLUGINS.items():
+            if command is None or command == name or command not in PLUGINS:
+                __import__(module, fromlist=["add_cli"]).add_cli(sub)
     return p
 
 
-#: modules that register their own subcommands (``add_cli(subparsers)``)
-_PLUGINS = ("driftloc.evaluation.cli", "driftloc.evaluation.calibrate_cli", "driftloc.demo", "driftloc.plot")
+#: subcommands registered by their own modules (``add_cli(subparsers)``), by command name
+PLUGINS = {
+    "evaluate": "driftloc.evaluation.cli",
+    "calibrate": "driftloc.evaluation.calibrate_cli",
+    "demo": "driftloc.demo",
+    "plot": "driftloc.plot",
+}
+
+
+def _command(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names (its first word not starting with ``-``), if any."""
+    return next((a for a in argv if not a.startswith("-")), None)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command(argv))
     args, extra = parser.parse_known_args(argv)
     if extra:  # what parse_args refuses, saying how to give build several files when they are files
         files = args.command == "build" and not any(a.startswith("-") for a in extra)
