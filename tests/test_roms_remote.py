@@ -6,8 +6,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +28,6 @@ from tests.support.dataservers import (  # noqa: E402
     pydap_server,
     s3_client,
 )
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _same_layer(a, b) -> None:
@@ -58,20 +54,16 @@ def test_opendap_url_reads_the_records_the_file_holds(dap):
     _same_layer(remote, read_layer(local))
 
 
-def test_build_cli_accepts_an_opendap_url(dap, tmp_path):
+def test_build_cli_accepts_an_opendap_url(dap, tmp_path, monkeypatch, capsys):
+    from driftloc.cli import main
+
     url, _ = dap
     out = tmp_path / "m"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "DRIFTLOC_CACHE_DIR": str(tmp_path / "cache")}
-    run = subprocess.run(
-        [sys.executable, "-m", "driftloc.cli", "build", "--roms", url, "--out", str(out), "--json"],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-        check=False,
-    )
-    assert run.returncode == 0, run.stderr
-    assert Path(json.loads(run.stdout)["path"]) == out
+    monkeypatch.setenv("DRIFTLOC_CACHE_DIR", str(tmp_path / "cache"))
+    code = main(["build", "--roms", url, "--out", str(out), "--json"])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    assert Path(json.loads(printed.out)["path"]) == out
     meta = json.loads((out / "model.json").read_text())["meta"]
     assert meta["source"] == "WCOFS_subset.nc" and meta["name"] == "WCOFS_subset-0m"
     assert meta["source_sha256"] == opendap_digest(url)
