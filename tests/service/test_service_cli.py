@@ -18,7 +18,10 @@ from service.storage.engine import make_engine, make_sessionmaker
 from tests.support.localserver import running_service
 
 
-def test_first_serve_on_sqlite_bootstraps_and_accepts_a_log(tmp_path: Path, make_log):
+def test_first_serve_on_sqlite_bootstraps_and_accepts_a_log(tmp_path: Path, make_log, monkeypatch, capsys, asgi_client):
+    """The first start as a real process (uvicorn and its worker, the key file, the logs on
+    stderr); the next start runs serve's main in this process, uvicorn replaced by the app it
+    would serve."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("DRIFTLOC_")}
     env.update(DRIFTLOC_DATABASE_URL=f"sqlite:///{tmp_path / 'fleet.db'}",
                DRIFTLOC_MODEL_DIR=str(tmp_path / "models"))
@@ -37,9 +40,43 @@ def test_first_serve_on_sqlite_bootstraps_and_accepts_a_log(tmp_path: Path, make
         r = httpx.get(f"{base}{r.json()['track_url']}", headers=headers, timeout=30)
         assert len(r.json()["geometry"]["coordinates"]) == 11
     assert any((tmp_path / "models").iterdir())  # the sample model was built there
-    with running_service(env, cwd=tmp_path) as again:  # printed once: not at the next start
-        assert again.bootstrap_key() is None
-        assert httpx.get(f"{again.base_url}/drifters", headers=headers, timeout=30).status_code == 200
+    written = key_file.stat().st_mtime_ns
+
+    import anyio
+    import uvicorn
+
+    from service.api.app import create_app
+    from service.settings import get_settings
+
+    for name in [k for k in os.environ if k.startswith("DRIFTLOC_")]:
+        monkeypatch.delenv(name)
+    for name, value in env.items():
+        if name.startswith("DRIFTLOC_"):
+            monkeypatch.setenv(name, value)
+    monkeypatch.setenv("DRIFTLOC_WORKERS", "1")  # serve sets it: restored afterwards
+    monkeypatch.chdir(tmp_path)
+    seen: dict = {}
+    monkeypatch.setattr(uvicorn, "run", lambda app, **kwargs: seen.update(kwargs, app=app))
+    capsys.readouterr()
+    get_settings.cache_clear()
+    try:
+        assert main(["serve", "--port", "1"]) == 0  # the next start
+        settings = get_settings()
+    finally:
+        get_settings.cache_clear()
+    assert seen["app"] == "service.api.app:create_app"
+    assert "admin API key" not in capsys.readouterr().err  # printed once: not at the next start
+    assert key_file.stat().st_mtime_ns == written
+    app = create_app(settings)
+
+    async def drifters() -> int:
+        async with asgi_client(app, key) as again:
+            return (await again.get("/drifters")).status_code
+
+    try:
+        assert anyio.run(drifters) == 200  # the first start's key still opens the API
+    finally:
+        app.state.services.engine.dispose()
 
 
 def test_keys_commands_create_list_and_revoke(new_database, monkeypatch, capsys):
