@@ -204,7 +204,9 @@ def test_a_worker_killed_mid_job_leaves_a_job_another_worker_finishes(fresh_serv
         [sys.executable, "-m", "service.cli", "worker"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
     try:
-        deadline = time.monotonic() + 60
+        # a generous start-up: a fresh interpreter importing the service and the science core
+        # took over 60 s on the 2-core CI machine with the whole suite running beside it
+        deadline = time.monotonic() + 240
         while not (_job(fresh_services, job_id).result or {}).get("built"):  # the first model is in
             assert proc.poll() is None and time.monotonic() < deadline, "the worker did not start the job"
             time.sleep(0.02)
