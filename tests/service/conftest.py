@@ -43,6 +43,26 @@ def new_database(tmp_path: Path) -> Callable[[], AbstractContextManager[str]]:
 
 
 @pytest.fixture(scope="session")
+def migrated_template(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A scratch database of the selected backend migrated to the newest schema once per test
+    session (per xdist worker): the template of :func:`migrated_database`."""
+    with scratch_database(os.environ.get(TEST_URL_ENV), tmp_path_factory.mktemp("template")) as url:
+        engine = make_engine(url, pool_size=1)
+        upgrade(engine)
+        engine.dispose()
+        yield url
+
+
+@pytest.fixture
+def migrated_database(migrated_template: str, tmp_path: Path) -> Iterator[str]:
+    """A new database at the newest schema, empty: a copy of :func:`migrated_template` (Alembic
+    runs once per session; the migrations themselves are tested from an empty database in
+    test_service_migrations.py)."""
+    with scratch_database(os.environ.get(TEST_URL_ENV), tmp_path, template=migrated_template) as url:
+        yield url
+
+
+@pytest.fixture(scope="session")
 def anyio_backend() -> str:
     return "asyncio"
 
@@ -188,22 +208,18 @@ def own_app(settings: Settings) -> Iterator[Callable[..., FastAPI]]:
 
 
 @pytest.fixture
-def fresh_services(new_database, tmp_path: Path) -> Iterator[Services]:
+def fresh_services(migrated_database: str, tmp_path: Path) -> Iterator[Services]:
     """The service objects on a new, migrated, empty database of the selected backend (for tests
     that must own every job and model), with model and forecast directories under ``tmp_path``."""
-    with new_database() as url:
-        engine = make_engine(url, pool_size=1)
-        upgrade(engine)
-        engine.dispose()
-        services = make_services(Settings(
-            database_url=url, model_dir=tmp_path / "models", forecast_dir=tmp_path / "forecasts",
-            db_pool_size=4, _env_file=None,
-        ))
-        (tmp_path / "forecasts").mkdir()
-        try:
-            yield services
-        finally:
-            services.engine.dispose()
+    services = make_services(Settings(
+        database_url=migrated_database, model_dir=tmp_path / "models", forecast_dir=tmp_path / "forecasts",
+        db_pool_size=4, _env_file=None,
+    ))
+    (tmp_path / "forecasts").mkdir()
+    try:
+        yield services
+    finally:
+        services.engine.dispose()
 
 
 @pytest.fixture
@@ -223,7 +239,7 @@ def registered_sample(app: FastAPI, fresh_services: Services) -> ModelRecord:
 #: those of the modules that make one themselves; the others run the same on any database and
 #: ran in the first pass
 DATABASE_ONLY_ENV = "DRIFTLOC_TEST_DATABASE_ONLY"
-_DATABASE_FIXTURES = frozenset({"new_database", "database_url"})
+_DATABASE_FIXTURES = frozenset({"new_database", "database_url", "migrated_database"})
 _DATABASE_MARKS = (TEST_URL_ENV, "scratch_database(")
 
 

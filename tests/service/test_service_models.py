@@ -87,25 +87,18 @@ async def test_a_model_is_read_from_disk_once_per_process(settings, make_log, mo
     assert len(calls) == 1
 
 
-async def test_readiness_fails_without_a_loadable_model(settings, new_database):
-    from service.storage.engine import make_engine
-    from service.storage.migrate import upgrade
-
-    with new_database() as url:
-        engine = make_engine(url, pool_size=1)
-        upgrade(engine)
-        engine.dispose()
-        empty = create_app(settings.model_copy(update={"database_url": url}))
-        try:
-            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=empty),
-                                         base_url="http://t") as c:
-                r = await c.get("/readyz")
-                assert r.status_code == 503
-                assert r.headers["content-type"] == "application/problem+json"
-                assert "no active model" in r.json()["detail"]
-                assert (await c.get("/healthz")).status_code == 200
-        finally:
-            empty.state.services.engine.dispose()
+async def test_readiness_fails_without_a_loadable_model(settings, migrated_database):
+    empty = create_app(settings.model_copy(update={"database_url": migrated_database}))
+    try:
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=empty),
+                                     base_url="http://t") as c:
+            r = await c.get("/readyz")
+            assert r.status_code == 503
+            assert r.headers["content-type"] == "application/problem+json"
+            assert "no active model" in r.json()["detail"]
+            assert (await c.get("/healthz")).status_code == 200
+    finally:
+        empty.state.services.engine.dispose()
 
 
 def test_model_cache_is_a_bounded_lru():

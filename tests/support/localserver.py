@@ -41,18 +41,24 @@ def free_port() -> int:
 
 
 @contextmanager
-def scratch_database(server_url: str | None, sqlite_dir: Path) -> Iterator[str]:
-    """The URL of a new, empty database, removed afterwards: a uniquely named database on the
+def scratch_database(server_url: str | None, sqlite_dir: Path, template: str | None = None) -> Iterator[str]:
+    """The URL of a new database, removed afterwards: a uniquely named database on the
     PostgreSQL server of ``server_url``, or (``server_url`` not PostgreSQL) a SQLite file in
-    ``sqlite_dir``."""
+    ``sqlite_dir``. Empty, or a copy of ``template`` (the URL of another scratch database of the
+    same backend, with no open connection: ``CREATE DATABASE ... TEMPLATE`` on PostgreSQL, a
+    copy of the file on SQLite)."""
     if not server_url or not server_url.startswith("postgresql"):
-        yield f"sqlite:///{sqlite_dir / f'driftloc-{uuid.uuid4().hex[:8]}.db'}"
+        path = sqlite_dir / f"driftloc-{uuid.uuid4().hex[:8]}.db"
+        if template is not None:
+            shutil.copyfile(make_url(template).database, path)
+        yield f"sqlite:///{path}"
         return
     name = f"driftloc_scratch_{uuid.uuid4().hex[:12]}"
+    copy = "" if template is None else f' TEMPLATE "{make_url(template).database}"'
     admin = create_engine(server_url, isolation_level="AUTOCOMMIT")
     try:
         with admin.connect() as conn:
-            conn.execute(text(f'CREATE DATABASE "{name}"'))
+            conn.execute(text(f'CREATE DATABASE "{name}"{copy}'))
         yield make_url(server_url).set(database=name).render_as_string(hide_password=False)
     finally:
         with admin.connect() as conn:
