@@ -11,6 +11,9 @@ from driftloc.layer import Layer
 from driftloc.model import Model, make_model, save_model
 from driftloc.roms import read_layer
 from driftloc.sample import sample_path
+from tests.support import hypothesis_profiles
+
+hypothesis_profiles.load()  # HYPOTHESIS_PROFILE: ci (default) or thorough
 
 DATA = Path(__file__).parent / "data"
 

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from driftloc import fields
 from driftloc.analysis import analyze, groups_dataset
 from driftloc.cellmap import build_chain
+from tests.support.hypothesis_profiles import examples
 
 
 def chain(n: int, edges: dict[int, dict[int, float]]) -> sp.csr_matrix:
@@ -65,7 +66,7 @@ def random_chain(seed: int, n: int, density: float) -> sp.csr_matrix:
     return sp.csr_matrix(A)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(seed=st.integers(0, 100_000), n=st.integers(1, 25), density=st.floats(0.02, 0.3))
 def test_classes_and_domiciles_match_brute_force(seed, n, density):
     P = random_chain(seed, n, density)
@@ -138,7 +139,7 @@ def test_a_leaking_class_is_transient_and_its_cells_leave():
     assert closed.n_attractors == 1 and not closed.exit_probability.any() and np.isnan(closed.exit_time).all()
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(1, 12), density=st.floats(0.1, 0.6))
 def test_leaving_matches_dense_linear_algebra(seed, n, density):
     rng = np.random.default_rng(seed)

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from driftloc import fields
 from driftloc.analysis import analyze
 from driftloc.cellmap import RULES, build_chain, grid_from_layer, perfect_images
+from tests.support.hypothesis_profiles import examples
 
 
 def test_perfect_image_of_uniform_drift_is_the_shifted_cell():
@@ -28,7 +29,7 @@ def test_curvilinear_nearest_cell_uses_metres(wcofs_layer):
     assert (img == np.arange(grid.n)).all()
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     r=st.floats(0.0, 1.0),

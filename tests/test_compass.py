@@ -22,6 +22,7 @@ from driftloc.compass import (
 )
 from driftloc.errors import LogError
 from driftloc.geo import LocalProjection
+from tests.support.hypothesis_profiles import examples
 
 
 def regular_grid(ny: int, nx: int, cell_m: float = 1000.0) -> CellGrid:
@@ -71,7 +72,7 @@ def test_sector_broadcasts() -> None:
     np.testing.assert_array_equal(out[0], [1, 2, 3])
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(st.floats(0.0, 359.99), st.floats(1e-3, 1e6))
 def test_sector_contains_its_bearing(angle: float, length: float) -> None:
     a = np.deg2rad(angle)
@@ -81,7 +82,7 @@ def test_sector_contains_its_bearing(angle: float, length: float) -> None:
     assert -22.5 - 1e-6 <= diff < 22.5 + 1e-6
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(st.floats(0.0, 359.0), st.integers(1, 7))
 def test_rotating_by_45_degrees_shifts_the_sector(angle: float, turns: int) -> None:
     # stay away from sector boundaries so rounding cannot flip the answer

@@ -14,6 +14,7 @@ from matplotlib.path import Path as MplPath
 from driftloc.cells import CellGrid
 from driftloc.geo import LocalProjection
 from driftloc.geometry import corner_lonlat, outline, signed_area
+from tests.support.hypothesis_profiles import examples
 
 
 def covered(polygons: list[list[np.ndarray]], points: np.ndarray) -> np.ndarray:
@@ -27,7 +28,7 @@ def covered(polygons: list[list[np.ndarray]], points: np.ndarray) -> np.ndarray:
     return count
 
 
-@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@settings(max_examples=examples(60), deadline=None, derandomize=True, database=None)
 @given(arrays(bool, st.tuples(st.integers(1, 9), st.integers(1, 9))))
 def test_outline_covers_exactly_the_cells_of_the_mask(mask):
     polygons = outline(mask)

@@ -16,6 +16,7 @@ from pydantic import ValidationError
 from driftloc.compass import SYMBOLS
 from driftloc.errors import LogError
 from driftloc.log import MAX_STEPS, CompassLog, compass_json_schema, load_log, parse_log, parse_log_json
+from tests.support.hypothesis_profiles import examples
 
 EXAMPLE: dict[str, Any] = {
     "log_id": "dive-0017",
@@ -178,7 +179,7 @@ finite_lat = st.floats(-90, 90, allow_nan=False)
 finite_lon = st.floats(-180, 180, allow_nan=False)
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(
     log_id=st.from_regex(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,20}\Z"),
     depth=st.floats(0, 5000, allow_nan=False),
@@ -301,7 +302,7 @@ def compass_values(draw: st.DrawFn) -> Any:
     return items
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(400), deadline=None)
 @given(value=compass_values())
 def test_compass_schema_accepts_exactly_what_the_parser_accepts(value: Any) -> None:
     """The schema, checked by a JSON-schema validator with its own regex engine, and the parser

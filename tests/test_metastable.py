@@ -24,6 +24,7 @@ from driftloc.cellmap import build_chain
 from driftloc.cli import main
 from driftloc.errors import ModelError
 from driftloc.model import load_model, save_model
+from tests.support.hypothesis_profiles import examples
 
 DT = 43200.0
 
@@ -197,7 +198,7 @@ def test_open_edge_outflow_is_the_downstream_edge():
 # ----------------------------------------------------------------------------- figures vs Monte Carlo
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=examples(12), deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(6, 24), k=st.integers(1, 3))
 def test_figures_match_simulated_chains(seed, n, k):
     """Retention (one step, n steps), residence (exact and horizon + tail) and exit probabilities
@@ -395,7 +396,7 @@ def small_grid_chain():
     return build_chain(fields.uniform_drift(ny=4, nx=6), dt=21600.0, littoral=0)
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=examples(10), deadline=None)
 @given(seed=st.integers(0, 10_000), blocks=st.integers(2, 3), T=st.integers(2, 5))
 def test_coherent_figures_match_simulated_time_varying_chains(seed, blocks, T):
     """Random leaking time-varying chains (sticky blocks, some cells losing part or all of their

@@ -18,6 +18,7 @@ from driftloc.errors import RomsError
 from driftloc.model import load_model
 from driftloc.roms import plan_series, read_layer, time_mean, window_weights
 from tests.romsfactory import LAYOUTS, forecast_cycles, sample_dataset, with_reference_time
+from tests.support.hypothesis_profiles import examples
 
 HOUR = np.timedelta64(3600, "s")
 T0 = np.datetime64("2024-10-17T00:00:00", "s")
@@ -47,7 +48,7 @@ def _series(draw):
     return times, cycles
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(_series())
 def test_plan_takes_each_time_once_from_the_newest_cycle(series):
     times, cycles = series
@@ -127,7 +128,7 @@ def _window(draw):
     return times, a, b, values
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(_window())
 def test_window_weights_integrate_the_linear_interpolant(case):
     times, a, b, values = case

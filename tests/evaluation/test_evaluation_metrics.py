@@ -11,6 +11,7 @@ from driftloc.cellmap import build_chain
 from driftloc.evaluation.metrics import displacement_km, off_support, track_errors
 from driftloc.fields import two_sinks
 from driftloc.geo import EARTH_RADIUS_M, haversine_m
+from tests.support.hypothesis_profiles import examples
 
 KM_PER_DEG = np.pi * EARTH_RADIUS_M / 180.0 / 1000.0  # great-circle km per degree
 
@@ -43,7 +44,7 @@ def sinks_chain():
     return build_chain(two_sinks(15, 21, speed=0.1), dt=6000.0, littoral=0)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(st.lists(st.integers(0, 10_000), min_size=1, max_size=25))
 def test_off_support_counts_the_zero_probability_moves(sinks_chain, raw):
     """Against a loop over the moves, one dense lookup each."""

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from driftloc.evaluation.stats import Comparison, bootstrap_interval, coverage_interval, median, win_rate
+from tests.support.hypothesis_profiles import examples
 
 
 def test_comparison_is_paired():
@@ -24,7 +25,7 @@ def test_comparison_is_paired():
     assert empty.n == 0 and np.isnan(empty.median_a) and np.isnan(empty.win_rate)
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 5), st.integers(0, 5)), min_size=1, max_size=30))
 def test_win_rate_counts_ties_half(pairs):
     a = np.array([p[0] for p in pairs], dtype=np.float64)

@@ -10,9 +10,10 @@ from hypothesis import strategies as st
 
 from driftloc.hmm import credible_region, credible_summary
 from driftloc.hmm.kernels.credible import summarise
+from tests.support.hypothesis_profiles import examples
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=40), st.floats(0.05, 1.0))
 def test_credible_region_is_the_smallest_set(values: list[float], level: float) -> None:
     g = np.array(values)
@@ -28,7 +29,7 @@ def test_credible_region_is_the_smallest_set(values: list[float], level: float) 
     assert np.all(g[reg] > 0)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     level=st.floats(0.05, 1.0),
@@ -62,7 +63,7 @@ def test_credible_summary_equals_sorting(seed: int, level: float, shape: str, n:
     assert count == reg.size
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     level=st.sampled_from([0.05, 0.5, 0.9, 0.99, 1.0]),

@@ -25,8 +25,9 @@ from tests.hmm.models import (
     regular_grid,
     simulate,
 )
+from tests.support.hypothesis_profiles import examples
 
-SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # ---------------------------------------------------------------------------------------------
 # against the reference decoder
@@ -140,7 +141,7 @@ def test_forward_backward_on_a_longer_log(method: str) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(seed=st.integers(0, 10_000))
 def test_viterbi_and_likelihood_equal_hmmlearn(seed: int) -> None:
     rng = np.random.default_rng(seed)

@@ -45,8 +45,9 @@ from tests.hmm.models import (
     simulate,
     tiny_log,
 )
+from tests.support.hypothesis_profiles import examples
 
-SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @SETTINGS

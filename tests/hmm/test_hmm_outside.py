@@ -18,6 +18,7 @@ from driftloc.fields import regular_layer
 from driftloc.hmm import CompassHMM, Emission, end_log_weights, localize
 from driftloc.outside import with_outside
 from tests.hmm.models import random_chain, tiny_log
+from tests.support.hypothesis_profiles import examples
 
 
 def leaky(seed: int, ny: int, nx: int, n_records: int) -> Chain:
@@ -70,7 +71,7 @@ def brute_force(chain: Chain, em: Emission, obs, pi, end):
     return np.log(total), best, cells, outside / total
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(seed=st.integers(0, 5000), kind=st.sampled_from(["move", "flow"]), with_end=st.booleans())
 def test_localize_equals_one_explicit_outside_state(seed: int, kind: str, with_end: bool) -> None:
     rng = np.random.default_rng(seed)

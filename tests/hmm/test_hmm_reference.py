@@ -13,8 +13,9 @@ from hypothesis import strategies as st
 from driftloc.hmm import CompassHMM
 from tests.hmm import reference
 from tests.hmm.models import random_problem
+from tests.support.hypothesis_profiles import examples
 
-SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def brute_force(

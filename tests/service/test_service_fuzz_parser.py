@@ -1,7 +1,8 @@
 """Property-based fuzzing of the upload parser (hypothesis): whatever bytes arrive, the parser
 returns a log or raises the one validation problem (422 with the fields named), never anything
 else; valid logs parse to themselves. ``DRIFTLOC_FUZZ_EXAMPLES`` sets the examples per property
-(300 in CI; e.g. 1000 or more in a nightly-size run)."""
+(default: a budget of 300 under the Hypothesis profile, 150 with ``ci``, 3,000 with ``thorough``;
+see tests/support/hypothesis_profiles.py)."""
 
 from __future__ import annotations
 
@@ -17,8 +18,9 @@ from driftloc.compass import SYMBOLS
 from driftloc.log import CompassLog
 from service.errors import InvalidRequest, problem_for
 from service.ingest.parse import parse_upload
+from tests.support.hypothesis_profiles import examples
 
-EXAMPLES = int(os.environ.get("DRIFTLOC_FUZZ_EXAMPLES", "300"))
+EXAMPLES = int(os.environ.get("DRIFTLOC_FUZZ_EXAMPLES", examples(300)))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 MAX_STEPS = 500
 

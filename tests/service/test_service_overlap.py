@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from service.storage.tracks import latest_wins
 from tests.service.conftest import SAMPLE_START
+from tests.support.hypothesis_profiles import examples
 
 pytestmark = pytest.mark.anyio
 
@@ -30,7 +31,7 @@ def _reference(times: np.ndarray, pks: np.ndarray) -> np.ndarray:
     return keep
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 40), st.integers(1, 8), st.integers(1, 5)), min_size=1, max_size=6))
 def test_latest_wins_matches_the_brute_force_rule(logs):
     """Random logs (start, points, step in s), stored in list order."""

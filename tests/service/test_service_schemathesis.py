@@ -1,8 +1,9 @@
 """Property-based API tests against the committed OpenAPI document (schemathesis): no server
 errors and no response the document does not describe, authenticated with an admin key (so every
 operation is reached; roles are tested in test_service_auth). ``DRIFTLOC_FUZZ_EXAMPLES`` sets the
-examples per operation: a bounded sample in CI (30), thousands of cases in a nightly-size run
-(e.g. ``DRIFTLOC_FUZZ_EXAMPLES=100``: 100 per operation, 1,700 in all)."""
+examples per operation (default: a budget of 30 under the Hypothesis profile, 15 with ``ci``, 300
+with ``thorough``; see tests/support/hypothesis_profiles.py); thousands of cases in a nightly-size
+run (e.g. ``DRIFTLOC_FUZZ_EXAMPLES=100``: 100 per operation, 1,700 in all)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from hypothesis import HealthCheck, settings
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 
 from service.api.openapi import SPEC_PATH
+from tests.support.hypothesis_profiles import examples
 
 
 class _AppOfTheSession:
@@ -63,7 +65,7 @@ def refusable(case) -> bool:
     return case.operation.label in DOMAIN_422 or "cursor" in (case.query or {})
 
 
-EXAMPLES = int(os.environ.get("DRIFTLOC_FUZZ_EXAMPLES", "30"))
+EXAMPLES = int(os.environ.get("DRIFTLOC_FUZZ_EXAMPLES", examples(30)))
 
 
 @schema.parametrize()
