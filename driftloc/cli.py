@@ -148,8 +148,22 @@ def cmd_localize(args: argparse.Namespace) -> int:
     in one process, each track written into the ``--out`` directory as ``<log name>.geojson``
     (``.nc`` with ``--format netcdf``). A log that fails is reported and the others go on; the
     exit status is then 2."""
+    from driftloc.hmm import LocalizeOptions
     from driftloc.model import load_model
 
+    try:
+        options = LocalizeOptions(
+            start=args.start,
+            start_radius_km=args.radius_km,
+            end=args.end,
+            strict=args.strict,
+            compass_sigma_deg=args.compass_sigma_deg,
+            region_cells=True,
+            validity=args.validity,
+        )
+    except ValueError as exc:
+        _eprint(f"driftloc localize: error: {exc}")
+        return 2
     logs = _log_files(args.log)
     into_dir = (
         len(logs) > 1
@@ -158,13 +172,13 @@ def cmd_localize(args: argparse.Namespace) -> int:
     )
     if not into_dir:
         model = load_model(args.model)
-        return _localize_log(args, model, logs[0], args.out)
+        return _localize_log(args, model, options, logs[0], args.out)
     outs = _outputs_in(args.out, logs, ".nc" if args.format == "netcdf" else ".geojson")
     model = load_model(args.model)
     failed = 0
     for path, out in zip(logs, outs, strict=True):
         try:
-            _localize_log(args, model, path, out)
+            _localize_log(args, model, options, path, out)
         except (DriftlocError, FileNotFoundError) as exc:
             failed += 1
             message = str(exc) if path in str(exc) else f"{path}: {exc}"
@@ -205,28 +219,16 @@ def _outputs_in(out: str | None, logs: Sequence[str], suffix: str) -> list[str]:
     return [os.path.join(out, name) for name in names]
 
 
-def _localize_log(args: argparse.Namespace, model, log_path: str, out: str | None) -> int:  # noqa: ANN001 - driftloc.model.Model
-    """Localize the log at ``log_path`` on ``model`` with the command's options; write its track to
-    ``out`` (NetCDF for a .nc/.nc4 name, else GeoJSON; stdout when ``None``)."""
-    from driftloc.hmm import Emission, localize
+def _localize_log(args: argparse.Namespace, model, options, log_path: str, out: str | None) -> int:  # noqa: ANN001 - driftloc.model.Model, driftloc.hmm.LocalizeOptions
+    """Localize the log at ``log_path`` on ``model`` with ``options`` and the command's emission;
+    write its track to ``out`` (NetCDF for a .nc/.nc4 name, else GeoJSON; stdout when ``None``)."""
+    from driftloc.hmm import CompassHMM, Emission, localize
     from driftloc.log import load_log
 
     log = load_log(log_path)
     q = args.q if args.q is not None else (model.meta.compass_q if model.meta.compass_q is not None else 0.8)
-    emission = Emission(kind=args.emission, q=q)
-    track = localize(
-        model.chain,
-        log,
-        emission=emission,
-        start=args.start,
-        radius_km=args.radius_km,
-        end=args.end,
-        groups=model.groups,
-        strict=args.strict,
-        compass_sigma_deg=args.compass_sigma_deg,
-        region_cells=True,
-        validity=args.validity,
-    )
+    hmm = CompassHMM(model.chain, Emission(kind=args.emission, q=q))
+    track = localize(hmm, log, options, groups=model.groups)
     for warning in track.warnings:  # the validity warning is one of them
         _eprint(f"warning: {warning}")
     if out and _is_netcdf(out):
@@ -236,7 +238,9 @@ def _localize_log(args: argparse.Namespace, model, log_path: str, out: str | Non
             track,
             out,
             end_fix=log.end is not None,
-            metadata=TrajectoryMetadata.from_model(model.meta, declination_deg=track.declination_deg),
+            metadata=TrajectoryMetadata.from_model(
+                model.meta, declination_deg=None if track.declination is None else track.declination.deg
+            ),
         )
         _eprint(f"track of {track.n_points} points written to {out} (CF-1.10 trajectory NetCDF)")
     else:
@@ -248,11 +252,12 @@ def _localize_log(args: argparse.Namespace, model, log_path: str, out: str | Non
         else:
             print(text)
     last = -1
-    left = "" if track.left_domain_at is None else f", left the domain at {track.left_domain_at}"
+    left_at = None if track.outside is None else track.outside.left_at
+    left = "" if left_at is None else f", left the domain at {left_at}"
     _eprint(
         f"log {log.log_id}: {log.n_steps} readings -> end at {track.lat[last]:.4f} N {track.lon[last]:.4f} E "
-        f"(cell {int(track.cells[last])}, region {track.final_region}, posterior {track.posterior[last]:.2f}, "
-        f"90% region {track.credible_area_km2[last]:.0f} km2{left})"
+        f"(cell {int(track.cells[last])}, region {None if track.regions is None else track.regions.final}, posterior {track.posterior[last]:.2f}, "
+        f"90% region {track.credible.area_km2[last]:.0f} km2{left})"
     )
     return 0
 

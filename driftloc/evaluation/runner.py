@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from driftloc.analysis import Groups
 from driftloc.cellmap import Chain
 from driftloc.errors import ImpossibleLogError, LeftDomainError
-from driftloc.evaluation.config import DEFAULT_TRUTHS, EvaluationConfig
+from driftloc.evaluation.config import EvaluationConfig
 from driftloc.evaluation.methods import BUILTIN_METHODS, Estimate, Estimator, Method, MethodContext, filter_diffusivity
 from driftloc.evaluation.metrics import coverage, displacement_km, off_support, track_errors
 from driftloc.evaluation.report import write_report
@@ -48,6 +48,7 @@ from driftloc.layer import Layer
 from driftloc.model import Model
 from driftloc.simulate import TrueTrack, record_time
 
+DEFAULT_CONFIG = EvaluationConfig()
 #: stable integer codes of the experiments in the per-run seeds (never reuse or renumber)
 EXPERIMENT_CODES = {"length": 1, "region": 2, "start": 3}
 
@@ -136,33 +137,27 @@ def _catalogue(
 
 def run_evaluation(
     model: Model | str | Path,
+    config: EvaluationConfig = DEFAULT_CONFIG,
     *,
-    runs: int = 50,
-    steps: Sequence[int] = (20, 40, 60, 80, 100),
-    seed: int = 0,
-    truth: str | Sequence[str] = DEFAULT_TRUTHS,
-    progress: bool = True,
-    config: EvaluationConfig | None = None,
     truth_layer: Layer | None = None,
+    plugins: Sequence[Setting | Method] = (),
     report_dir: str | Path | None = None,
     examples: bool = True,
-    plugins: Sequence[Setting | Method] = (),
-    **options: Any,
+    progress: bool = True,
 ) -> EvaluationReport:
-    """Run the paper's three experiments on ``model`` in the given truth settings.
+    """Run the paper's three experiments on ``model`` as ``config`` says.
 
     Args:
         model: a :class:`~driftloc.model.Model` or the path of a saved model directory.
-        runs, steps, seed, truth: the main knobs (ignored when ``config`` is given); ``truth``
-            is one setting name, a comma-separated string or a sequence.
-        progress: show a tqdm progress bar on stderr.
-        config: a full :class:`EvaluationConfig` (overrides the knobs above and ``options``).
-        truth_layer: the ROMS layer of the ``rk4-layer`` setting (on the model's grid).
+        config: everything that determines the evaluation (:class:`EvaluationConfig`;
+            :meth:`EvaluationConfig.quick` for a smoke test).
+        truth_layer: the ROMS layer of the ``rk4-layer``, ``rk4-forecast`` and ``later-day``
+            settings (on the model's grid).
+        plugins: more truth settings and methods, available by name in ``config.truth`` and
+            ``config.methods`` beside the built-ins.
         report_dir: also write the report there (:func:`~driftloc.evaluation.report.write_report`).
         examples: keep one example drifter per setting for the map figure.
-        plugins: more truth settings and methods, available by name in ``truth`` and
-            ``config.methods`` beside the built-ins.
-        **options: any other :class:`EvaluationConfig` field.
+        progress: show a tqdm progress bar on stderr.
 
     Returns:
         The :class:`EvaluationReport`.
@@ -171,13 +166,10 @@ def run_evaluation(
 
     from driftloc.model import load_model
 
-    mdl = load_model(model) if isinstance(model, str | Path) else model
-    if config is None:
-        names = tuple(t.strip() for t in truth.split(",")) if isinstance(truth, str) else tuple(truth)
-        config = EvaluationConfig(runs=runs, steps=tuple(int(s) for s in steps), seed=seed, truth=names, **options)
+    loaded = load_model(model) if isinstance(model, str | Path) else model
     cfg = config
     setting_specs, method_specs = _catalogue(cfg, plugins)
-    chain, groups = mdl.chain, mdl.groups
+    chain, groups = loaded.chain, loaded.groups
     emission = Emission(q=cfg.q)
     model_field = GridField.from_chain(chain)
     tctx = TruthContext(chain, model_field, truth_layer, cfg, record_time(chain.times, cfg.start_record))
@@ -239,7 +231,7 @@ def run_evaluation(
     report = EvaluationReport(
         config=cfg,
         model_info={
-            **_model_info(mdl, cfg, {name: o.detail for name, (o, _) in truths.items() if o.detail}),
+            **_model_info(loaded, cfg, {name: o.detail for name, (o, _) in truths.items() if o.detail}),
             "redrawn": redrawn,
         },
         records=tuple(records),
@@ -274,8 +266,8 @@ def _draw(
     estimate. With open edges a drifter may leave the domain (no truth after that:
     :class:`~driftloc.errors.LeftDomainError`), or its log may be impossible under the model
     (the chain sends all the mass of its cells out while the truth stays); another start cell
-    is drawn then, and ``redrawn`` counts why. A closed model never redraws, so its runs are
-    the same random numbers as before."""
+    is drawn then, and ``redrawn`` counts why. A closed model never redraws, so each of its runs
+    draws exactly the random numbers of :func:`run_seed`'s order."""
     cells = item.cells
     for _ in range(MAX_DRAWS):
         k = int(rng.integers(n_cells if cells is None else cells.size))
@@ -294,12 +286,12 @@ def _draw(
     )
 
 
-def _model_info(mdl: Model, cfg: EvaluationConfig, truth_details: dict[str, str]) -> dict[str, Any]:
-    chain = mdl.chain
+def _model_info(model: Model, cfg: EvaluationConfig, truth_details: dict[str, str]) -> dict[str, Any]:
+    chain = model.chain
     return {
-        "name": mdl.meta.name,
-        "path": str(mdl.path) if mdl.path else None,
-        "checksum": mdl.checksum,
+        "name": model.meta.name,
+        "path": str(model.path) if model.path else None,
+        "checksum": model.checksum,
         "n_cells": chain.n,
         "grid_shape": list(chain.grid.shape),
         "dt_s": chain.dt,
@@ -311,7 +303,7 @@ def _model_info(mdl: Model, cfg: EvaluationConfig, truth_details: dict[str, str]
         "cell_km": cell_km(chain),
         "median_speed_ms": float(np.median(np.hypot(chain.u[0], chain.v[0]))),
         "pf_diffusivity": filter_diffusivity(chain, cfg),
-        "groups": mdl.groups.summary(),
+        "groups": model.groups.summary(),
         "truth_details": truth_details,
     }
 
