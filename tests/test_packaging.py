@@ -14,11 +14,22 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _isolation() -> list[str]:
+    """``--no-build-isolation`` when this environment has the build backend (setuptools, pinned
+    in constraints.txt): pip then skips installing one into a fresh build environment (about 10 s
+    of a 15 s build here); else pip's isolated build."""
+    try:
+        import setuptools  # noqa: F401
+    except ImportError:
+        return []
+    return ["--no-build-isolation"]
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory: pytest.TempPathFactory) -> zipfile.ZipFile:
     out = tmp_path_factory.mktemp("wheel")
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(ROOT), "-w", str(out)],
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", *_isolation(), str(ROOT), "-w", str(out)],
         capture_output=True, text=True, timeout=300,
     )
     if proc.returncode != 0:
