@@ -13,6 +13,7 @@ their vertices exactly and no polygon overlaps another.
 from __future__ import annotations
 
 from collections import defaultdict
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -176,3 +177,26 @@ def mirrored(lon: NDArray[np.float64], lat: NDArray[np.float64]) -> bool:
     ny, nx = lon.shape
     outer = np.array([(0, 0), (0, nx - 1), (ny - 1, nx - 1), (ny - 1, 0), (0, 0)])
     return signed_area(np.column_stack([lat[outer[:, 0], outer[:, 1]], lon[outer[:, 0], outer[:, 1]]])) < 0
+
+
+def multipolygon(
+    mask: NDArray[np.bool_], lon: NDArray[np.float64], lat: NDArray[np.float64], flip: bool, decimals: int = 6
+) -> dict[str, Any]:
+    """The outline of the ``(ny, nx)`` cells of ``mask`` as a GeoJSON MultiPolygon of ``[lon,
+    lat]`` rings in degrees rounded to ``decimals``; ``lon``, ``lat`` the ``(ny + 1, nx + 1)``
+    corners (:func:`corner_lonlat`), ``flip`` from :func:`mirrored` (rings reversed so exteriors
+    stay counter-clockwise on the map, RFC 7946)."""
+
+    def ring_lonlat(ring: Ring) -> list[list[float]]:
+        pts = np.column_stack([lon[ring[:, 0], ring[:, 1]], lat[ring[:, 0], ring[:, 1]]])
+        return np.round(pts[::-1] if flip else pts, decimals).tolist()
+
+    return {"type": "MultiPolygon", "coordinates": [[ring_lonlat(r) for r in poly] for poly in outline(mask)]}
+
+
+def cells_multipolygon(grid: CellGrid, cells: NDArray[np.int64], decimals: int = 6) -> dict[str, Any]:
+    """The outline of a set of water cells (ids of ``grid``) as a GeoJSON MultiPolygon."""
+    mask = np.zeros(grid.shape[0] * grid.shape[1], dtype=bool)
+    mask[grid.index[np.asarray(cells, dtype=np.int64)]] = True
+    lon, lat = corner_lonlat(grid)
+    return multipolygon(mask.reshape(grid.shape), lon, lat, mirrored(lon, lat), decimals)

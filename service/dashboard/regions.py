@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from driftloc.analysis import Groups, Metastable
 from driftloc.analysis.metastable import EXIT_7D
 from driftloc.cells import CellGrid
-from driftloc.geometry import Ring, corner_lonlat, mirrored, outline
+from driftloc.geometry import corner_lonlat, mirrored, multipolygon
 from driftloc.model import Model
 
 #: decimal places of the coordinates (1e-6 degrees is about 0.1 m)
@@ -77,17 +77,9 @@ def _mean_absorption(groups: Groups, cells: NDArray[np.int64]) -> dict[str, floa
     return out
 
 
-def _to_lonlat(ring: Ring, lon: NDArray[np.float64], lat: NDArray[np.float64], flip: bool) -> list[list[float]]:
-    pts = np.column_stack([lon[ring[:, 0], ring[:, 1]], lat[ring[:, 0], ring[:, 1]]])
-    if flip:
-        pts = pts[::-1]
-    return np.round(pts, COORD_DECIMALS).tolist()
-
-
 def _multipolygon(mask: NDArray[np.bool_], lon: NDArray[np.float64], lat: NDArray[np.float64], flip: bool) -> dict[str, Any]:
     """The outline of the ``(ny, nx)`` cells of ``mask`` as a GeoJSON MultiPolygon."""
-    polygons = [[_to_lonlat(ring, lon, lat, flip) for ring in polygon] for polygon in outline(mask)]
-    return {"type": "MultiPolygon", "coordinates": polygons}
+    return multipolygon(mask, lon, lat, flip, COORD_DECIMALS)
 
 
 def metastable_layer(model: Model) -> dict[str, Any] | None:
