@@ -1,4 +1,4 @@
-"""Command line: ``driftloc build | analyze | localize | evaluate | plot | demo``.
+"""Command line: ``driftloc build | analyze | localize | evaluate | plot | demo | predict``.
 
 Errors a user can cause (bad files, bad logs, corrupt models) print one line naming the problem
 and exit with status 2; progress goes to stderr, results to stdout.
@@ -363,7 +363,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: modules that register their own subcommands (``add_cli(subparsers)``)
-_PLUGINS = ("driftloc.evaluation.cli", "driftloc.evaluation.calibrate_cli", "driftloc.demo", "driftloc.plot")
+_PLUGINS = (
+    "driftloc.evaluation.cli",
+    "driftloc.evaluation.calibrate_cli",
+    "driftloc.demo",
+    "driftloc.plot",
+    "driftloc.predict.cli",
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

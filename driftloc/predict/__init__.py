@@ -9,37 +9,49 @@
 ``cli``       ``driftloc predict``
 ``plot``      the PNG map of the regions over the coast
 ============  =====================================================================================
+
+The public names below load their module on first use (PEP 562), so ``driftloc predict``'s
+argument parser (``driftloc.predict.cli``) costs no scientific import.
 """
 
-from driftloc.predict.forecast import model_info, model_members, predict, predict_model, track_start
-from driftloc.predict.forward import (
-    PredictionTimeError,
-    Propagated,
-    Start,
-    fix_start,
-    posterior_start,
-    propagate,
-    requested_steps,
-)
-from driftloc.predict.summary import LEVELS, Forecast, Prediction, Region, region_of, summarise
+from __future__ import annotations
 
-__all__ = [
-    "LEVELS",
-    "Forecast",
-    "Prediction",
-    "PredictionTimeError",
-    "Propagated",
-    "Region",
-    "Start",
-    "fix_start",
-    "model_info",
-    "model_members",
-    "posterior_start",
-    "predict",
-    "predict_model",
-    "propagate",
-    "region_of",
-    "requested_steps",
-    "summarise",
-    "track_start",
-]
+from importlib import import_module
+from typing import Any
+
+_WHERE = {
+    "LEVELS": "summary",
+    "Forecast": "summary",
+    "Prediction": "summary",
+    "Region": "summary",
+    "region_of": "summary",
+    "summarise": "summary",
+    "PredictionTimeError": "forward",
+    "Propagated": "forward",
+    "Start": "forward",
+    "as_time": "forward",
+    "fix_start": "forward",
+    "posterior_start": "forward",
+    "propagate": "forward",
+    "requested_steps": "forward",
+    "model_info": "forecast",
+    "model_members": "forecast",
+    "predict": "forecast",
+    "predict_model": "forecast",
+    "track_start": "forecast",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'driftloc.predict' has no attribute {name!r}")
+    value = getattr(import_module(f"driftloc.predict.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

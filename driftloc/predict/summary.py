@@ -62,8 +62,9 @@ class Prediction:
         time: datetime64[s] UTC it refers to.
         probability: ``(N,)`` float64 over the water cells (sums to ``1 - outside``).
         outside: probability of having left the domain by then.
-        most_likely_cell: the water cell of highest probability; ``most_likely_lon`` /
-            ``most_likely_lat`` its centre in degrees, ``most_likely_probability`` its mass.
+        most_likely_cell: the water cell of highest probability (-1 when all the mass has
+            left); ``most_likely_lon`` / ``most_likely_lat`` its centre in degrees (``None``
+            then), ``most_likely_probability`` its mass.
         mean_lon, mean_lat: the mean position over the water cells (the probability-weighted
             mean on the model's local plane), degrees; ``None`` when nothing is left inside.
         regions: one :class:`Region` per level of :data:`LEVELS`.
@@ -76,8 +77,8 @@ class Prediction:
     probability: NDArray[np.float64]
     outside: float
     most_likely_cell: int
-    most_likely_lon: float
-    most_likely_lat: float
+    most_likely_lon: float | None
+    most_likely_lat: float | None
     most_likely_probability: float
     mean_lon: float | None
     mean_lat: float | None
@@ -158,8 +159,8 @@ def summarise(
     """The :class:`Prediction` of a distribution ``(N,)`` over ``grid``'s water cells and its
     ``outside`` probability at ``time``; ``polygons``: outline the regions."""
     p = np.asarray(probability, dtype=np.float64)
-    best = int(np.argmax(p))
     mass = float(p.sum())
+    best = int(np.argmax(p)) if mass > 0 else -1
     mean_lon = mean_lat = None
     if mass > 0:
         mx, my = float(p @ grid.x) / mass, float(p @ grid.y) / mass
@@ -178,9 +179,9 @@ def summarise(
         probability=p,
         outside=float(outside),
         most_likely_cell=best,
-        most_likely_lon=float(grid.lon[best]),
-        most_likely_lat=float(grid.lat[best]),
-        most_likely_probability=float(p[best]),
+        most_likely_lon=float(grid.lon[best]) if best >= 0 else None,
+        most_likely_lat=float(grid.lat[best]) if best >= 0 else None,
+        most_likely_probability=float(p[best]) if best >= 0 else 0.0,
         mean_lon=mean_lon,
         mean_lat=mean_lat,
         regions=regions,
@@ -228,17 +229,19 @@ class Forecast:
         for p in self.predictions:
             t = iso(p.time)
             base = {"time": t, "outside_probability": p.outside}
-            features.append(
-                _feature(
-                    {"type": "Point", "coordinates": [p.most_likely_lon, p.most_likely_lat]},
-                    {
-                        **base,
-                        "kind": "most_likely",
-                        "cell": p.most_likely_cell,
-                        "probability": p.most_likely_probability,
-                    },
+            if p.most_likely_cell >= 0:
+                point = {"type": "Point", "coordinates": [p.most_likely_lon, p.most_likely_lat]}
+                features.append(
+                    _feature(
+                        point,
+                        {
+                            **base,
+                            "kind": "most_likely",
+                            "cell": p.most_likely_cell,
+                            "probability": p.most_likely_probability,
+                        },
+                    )
                 )
-            )
             if p.mean_lon is not None:
                 features.append(
                     _feature({"type": "Point", "coordinates": [p.mean_lon, p.mean_lat]}, {**base, "kind": "mean"})
