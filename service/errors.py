@@ -163,6 +163,19 @@ class LogInFuture(ServiceError):
     status, slug, title = 422, "log-in-future", "Log ends in the future"
 
 
+class PredictionTimeInvalid(ServiceError):
+    """A prediction asked for a time before the drifter's last fix, or past what the validity
+    policy and the longest horizon allow."""
+
+    status, slug, title = 422, "prediction-time", "Prediction time out of range"
+
+
+class NoPrediction(ServiceError):
+    """A drifter with no localized log (no fix to start from) or no model to predict with."""
+
+    status, slug, title = 409, "no-prediction", "No prediction possible"
+
+
 class InvalidRequest(ServiceError):
     """Input that fails validation; ``errors`` lists every problem (as for HTTP requests)."""
 

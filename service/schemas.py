@@ -7,7 +7,7 @@ uses (pages, health, GeoJSON documents) are in :mod:`service.api.schemas`.
 from __future__ import annotations
 
 import re
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -231,17 +231,29 @@ class DrifterOut(Out):
     last_region: str | None = Field(description="region label of the last position")
     last_region_kind: str | None
     last_log_id: str | None
+    surfacing_interval_s: float | None = Field(
+        None, description="seconds between two surfacings the drifter is expected to keep (set by an operator)"
+    )
+    due_at: datetime | None = Field(None, description="expected next surfacing: last fix + surfacing interval")
+    overdue_at: datetime | None = Field(None, description="from when the drifter is overdue: due + the grace")
+    overdue: bool = Field(False, description="no log since overdue_at")
     url: str
     track_url: str
+    prediction_url: str
 
     @classmethod
-    def from_row(cls, row: Drifter) -> DrifterOut:
+    def from_row(cls, row: Drifter, grace_s: float, now: datetime | None = None) -> DrifterOut:
+        """The drifter of ``row``; overdue after ``grace_s`` seconds past its due time (at ``now``,
+        default the current time)."""
         url = drifter_path(row.id)
+        late = row.overdue_at(grace_s)
         return cls(
             id=row.id, created_at=row.created_at, last_time=row.last_time,
             last_lat=row.last_lat, last_lon=row.last_lon, last_region=row.last_region_label,
-            last_region_kind=row.last_region_kind, last_log_id=row.last_log_id, url=url,
-            track_url=f"{url}/track",
+            last_region_kind=row.last_region_kind, last_log_id=row.last_log_id,
+            surfacing_interval_s=row.surfacing_interval_s, due_at=row.due_at(), overdue_at=late,
+            overdue=late is not None and late < (now or datetime.now(UTC)), url=url,
+            track_url=f"{url}/track", prediction_url=f"{url}/prediction",
         )
 
 

@@ -26,6 +26,7 @@ from service.ingest.pipeline import (
     reprocess_failed,
     reprocess_rejected,
 )
+from service.prediction import PredictionCache
 from service.settings import Settings
 from service.storage.engine import make_engine, make_read_sessionmaker, make_sessionmaker, pinned_session
 from service.storage.keys import KeyStore
@@ -81,6 +82,8 @@ class Services:
     keys: KeyStore
     #: the HTTP uploads in progress, for their byte-identical duplicates (:meth:`upload_async`)
     twins: _Twins = field(default_factory=_Twins)
+    #: the prediction answers this process gave (:func:`service.prediction.predict_drifter`)
+    predictions: PredictionCache = field(default_factory=PredictionCache)
 
     def upload(
         self,

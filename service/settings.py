@@ -107,6 +107,14 @@ class Settings(BaseSettings):
         "hold", description="a log running past (or starting before) the time its model covers: hold the "
         "model's last (first) matrix and say so in the track's validity property, or refuse it (422 log-rejected)"
     )
+    prediction_max_horizon_s: float = Field(
+        30 * 86400.0, gt=0, le=366 * 86400.0,
+        description="latest time a prediction may ask for, in seconds after the drifter's last fix (422 above)",
+    )
+    overdue_grace_s: float = Field(
+        6 * 3600.0, ge=0, description="a drifter is overdue this many seconds after its expected surfacing "
+        "(last fix + its surfacing interval) without a new log: the forwarder raises its overdue event"
+    )
     max_body_bytes: int = Field(
         2_000_000, ge=1024, description="largest request body accepted (413 above)"
     )

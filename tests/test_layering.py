@@ -49,6 +49,10 @@ FORBIDDEN: tuple[tuple[str, str, str], ...] = (
             "service.gateway": ("service.api", "service.jobs", "service.dashboard", "service.cli"),
             "service.jobs": ("service.api", "service.gateway", "service.dashboard", "service.cli"),
             "service.forwarding": ("service.api", "service.gateway", "service.jobs", "service.dashboard", "service.cli"),
+            "service.prediction": (
+                "service.api", "service.ingest", "service.gateway", "service.jobs", "service.dashboard",
+                "service.cli", "service.services", "service.forwarding",
+            ),
             "service.dashboard": ("service.api", "service.gateway", "service.jobs", "service.cli"),
             "service.api": ("service.cli",),
         }.items()

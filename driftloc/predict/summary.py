@@ -92,8 +92,9 @@ class Prediction:
                 return r
         raise KeyError(f"no {level:g} region; levels are {[r.level for r in self.regions]}")
 
-    def to_dict(self, cells: bool = True) -> dict[str, Any]:
-        """JSON-ready summaries (no probability map); ``cells``: with the regions' cell ids."""
+    def to_dict(self, cells: bool = True, polygons: bool = False) -> dict[str, Any]:
+        """JSON-ready summaries (no probability map); ``cells``: with the regions' cell ids,
+        ``polygons``: with their outlines (``polygon``, GeoJSON MultiPolygon)."""
         out: dict[str, Any] = {
             "time": iso(self.time),
             "most_likely": {
@@ -116,6 +117,8 @@ class Prediction:
             }
             if cells:
                 doc["cells"] = [int(c) for c in r.cells]
+            if polygons:
+                doc["polygon"] = r.polygon
             out["regions"].append(doc)
         return out
 
@@ -211,13 +214,14 @@ class Forecast:
     members: int = 1
     model: dict[str, Any] = field(default_factory=dict)
 
-    def to_dict(self, cells: bool = True) -> dict[str, Any]:
-        """JSON-ready form: the start, one summary per time, warnings, validity."""
+    def to_dict(self, cells: bool = True, polygons: bool = False) -> dict[str, Any]:
+        """JSON-ready form: the start, one summary per time (:meth:`Prediction.to_dict`),
+        warnings, validity."""
         return {
             "start": self.start,
             "model": self.model,
             "members": self.members,
-            "predictions": [p.to_dict(cells=cells) for p in self.predictions],
+            "predictions": [p.to_dict(cells=cells, polygons=polygons) for p in self.predictions],
             "warnings": list(self.warnings),
             "validity": self.validity,
         }

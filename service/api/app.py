@@ -18,7 +18,7 @@ from service.api.deps import check_policies
 from service.api.inflight import InFlightLimitMiddleware
 from service.api.openapi import install_openapi
 from service.api.ratelimit import FailureLimiter
-from service.api.routes import drifters, failed, forwarding, health, jobs, logs, models, rejected
+from service.api.routes import drifters, failed, forwarding, health, jobs, logs, models, prediction, rejected
 from service.dashboard import routes as dashboard
 from service.forwarding.config import destinations
 from service.ingest.recovery import RecoveryLoop
@@ -79,7 +79,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     # outermost of all: past the bound a request costs neither a key lookup nor its body
     app.add_middleware(InFlightLimitMiddleware, limit=services.settings.max_requests_in_flight)
-    for module in (logs, failed, rejected, drifters, models, jobs, forwarding, health):
+    for module in (logs, failed, rejected, drifters, prediction, models, jobs, forwarding, health):
         app.include_router(module.router)
     dashboard.install(app)
     docs.install(app)

@@ -7,7 +7,9 @@
   cell, cell ``-1``: models with open edges);
 * ``entered_region``: the region of the track's last point differs from the one of the
   drifter's previous track (the done log before it by start time); a drifter's first track
-  enters nothing.
+  enters nothing;
+* ``overdue``: no log within the drifter's surfacing interval plus the grace since its last fix,
+  with the prediction for now attached, once per overdue spell (:mod:`service.forwarding.overdue`).
 
 Every document has the same envelope: ``event``, ``event_id`` (``drifter/log/event``: the same for
 every destination and every retry, for receivers that drop duplicates), ``drifter_id``,
@@ -34,6 +36,7 @@ class EventType(StrEnum):
     surfaced = "surfaced"
     left_domain = "left_domain"
     entered_region = "entered_region"
+    overdue = "overdue"
 
 
 @dataclass(frozen=True)

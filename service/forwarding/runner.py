@@ -14,6 +14,7 @@ import httpx
 from service.forwarding.config import Destination, destinations, mqtt_name, webhook_name
 from service.forwarding.mqtt import MqttSender
 from service.forwarding.outbox import BATCH, Pass, RetryPolicy, Sender, deliver_due, prune_delivered, queue_events
+from service.forwarding.overdue import queue_overdue
 from service.forwarding.webhook import webhook_sender
 from service.polling import poll
 from service.services import Services, make_services
@@ -47,16 +48,22 @@ class Forwarder:
         self.senders = dict(senders)
 
     def run_once(self) -> tuple[int, Pass]:
-        """Queue the events of new done logs (all of them, batch by batch), then send what is
-        due and drop the deliveries delivered longer ago than ``forward_keep_delivered_s``:
-        ``(logs queued, the delivery pass)``."""
+        """Queue the events of new done logs (all of them, batch by batch) and of drifters
+        become overdue, then send what is due and drop the deliveries delivered longer ago than
+        ``forward_keep_delivered_s``: ``(logs queued, the delivery pass)``."""
         queued = 0
-        with self.services.sessions() as session:
-            prune_delivered(session, self.services.settings.forward_keep_delivered_s)
+        services, settings = self.services, self.services.settings
+        with services.sessions() as session:
+            prune_delivered(session, settings.forward_keep_delivered_s)
             while (n := queue_events(session, self.destinations)) > 0:
                 queued += n
                 if n < BATCH:
                     break
+            queue_overdue(
+                session, services.registry, self.destinations, grace_s=settings.overdue_grace_s,
+                validity=settings.validity, max_horizon_s=settings.prediction_max_horizon_s,
+                cache=services.predictions,
+            )
             done = deliver_due(session, self.senders, self.policy)
         return queued, done
 

@@ -21,7 +21,8 @@ def get_drifter(session: Session, drifter_id: str) -> Drifter:
 
 
 def list_drifters(
-    session: Session, *, limit: int, cursor: str | None
+    session: Session, *, limit: int, cursor: str | None, grace_s: float
 ) -> tuple[list[DrifterOut], str | None]:
+    """A page of the fleet; a drifter is overdue ``grace_s`` seconds after its due time."""
     rows, nxt = DRIFTER_ORDER.page(session, select(Drifter), limit=limit, cursor=cursor)
-    return [DrifterOut.from_row(r) for r in rows], nxt
+    return [DrifterOut.from_row(r, grace_s) for r in rows], nxt

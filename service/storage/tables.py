@@ -7,7 +7,7 @@ a test checks that autogenerate finds no difference between these classes and th
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import datetime, timedelta
 from enum import StrEnum
 from typing import Any
 
@@ -92,6 +92,23 @@ class Drifter(Base):
     last_region_label: Mapped[str | None] = mapped_column(String(64))
     last_region_kind: Mapped[str | None] = mapped_column(String(16))
     last_log_id: Mapped[str | None] = mapped_column(String(ID_LENGTH))
+    #: seconds between two surfacings the drifter is expected to keep (set by an operator;
+    #: NULL: not declared, never overdue)
+    surfacing_interval_s: Mapped[float | None] = mapped_column(Float)
+    #: the ``logs.id`` of the last log whose overdue spell has raised its ``overdue`` event
+    overdue_log_pk: Mapped[int | None] = mapped_column(BigInteger)
+
+    def due_at(self) -> datetime | None:
+        """When the drifter is expected to surface next: its last fix plus its surfacing
+        interval (``None``: no interval declared, or no fix yet)."""
+        if self.surfacing_interval_s is None or self.last_time is None:
+            return None
+        return self.last_time + timedelta(seconds=float(self.surfacing_interval_s))
+
+    def overdue_at(self, grace_s: float) -> datetime | None:
+        """From when the drifter is overdue: :meth:`due_at` plus ``grace_s`` seconds."""
+        due = self.due_at()
+        return None if due is None else due + timedelta(seconds=float(grace_s))
 
 
 class ModelRecord(Base):

@@ -45,6 +45,8 @@ TABLE: dict[tuple[str, str], tuple[frozenset[str], int]] = {
     ("GET", "/drifters"): (READ, 200),
     ("GET", "/drifters/{drifter_id}"): (READ, 200),
     ("GET", "/drifters/{drifter_id}/track"): (READ, 200),
+    ("GET", "/drifters/{drifter_id}/prediction"): (READ, 422),  # allowed; now is years after the sample's fix
+    ("PATCH", "/drifters/{drifter_id}"): (READ, 200),
     ("GET", "/models"): (READ, 200),
     ("GET", "/models/{model_id}"): (READ, 200),
     ("GET", "/models/{model_id}/regions"): (READ, 200),
@@ -153,8 +155,9 @@ def request_for(route: tuple[str, str], world: dict[str, Any]) -> dict[str, Any]
             "/models": {"path": world["model_path"]},
             "/models/rebuild": {"roms": "no-such-forecast.nc"},
             "/models/{model_id}/calibrate": {"holdout": 2},
+            "/drifters/{drifter_id}": {"surfacing_interval_s": 86400.0},
         }.get(template)
-        if method == "POST"
+        if method in ("POST", "PATCH")
         else None
     )
     return {"method": method, "url": url, "json": body}

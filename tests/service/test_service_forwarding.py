@@ -334,7 +334,7 @@ def test_configuration_from_the_environment_and_bad_event_names(monkeypatch):
     monkeypatch.setenv("DRIFTLOC_FORWARD_MQTT_EVENTS", "track,left_domain")
     found = destinations(Settings(_env_file=None))
     assert [(d.name, d.kind, sorted(d.events)) for d in found] == [
-        ("https://ops.example/hook", "webhook", ["entered_region", "left_domain", "surfaced", "track"]),
+        ("https://ops.example/hook", "webhook", ["entered_region", "left_domain", "overdue", "surfaced", "track"]),
         ("ops", "webhook", ["track"]),
         ("mqtt://broker:1884/driftloc", "mqtt", ["left_domain", "track"]),  # no password in the name
     ]

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Header, Query, Request, Response
 
 from service.api import tracks
-from service.api.deps import ReadSessionDep, require
+from service.api.deps import ReadSessionDep, ServicesDep, require
 from service.api.pagination import page
 from service.api.problems import problem_responses
 from service.api.routes.params import DEFAULT_PAGE, Cursor, DrifterIdPath, Limit, Since, Until, as_utc
@@ -22,20 +22,22 @@ router = APIRouter(tags=["drifters"], dependencies=[Depends(require("operator", 
 
 @router.get("/drifters", response_model=Page[DrifterOut], responses=problem_responses(422))
 def list_drifters(
-    request: Request, response: Response, session: ReadSessionDep,
+    request: Request, response: Response, session: ReadSessionDep, services: ServicesDep,
     limit: Limit = DEFAULT_PAGE, cursor: Cursor = None,
 ) -> Page[DrifterOut]:
-    """The fleet with each drifter's last known position, region and time."""
-    items, nxt = stored.list_drifters(session, limit=limit, cursor=cursor)
+    """The fleet with each drifter's last known position, region and time, and whether it is
+    overdue."""
+    grace = services.settings.overdue_grace_s
+    items, nxt = stored.list_drifters(session, limit=limit, cursor=cursor, grace_s=grace)
     return page(request, response, items, nxt)
 
 
 @router.get(
     "/drifters/{drifter_id}", response_model=DrifterOut, responses=problem_responses(404, 422)
 )
-def get_drifter(drifter_id: DrifterIdPath, session: ReadSessionDep) -> DrifterOut:
+def get_drifter(drifter_id: DrifterIdPath, session: ReadSessionDep, services: ServicesDep) -> DrifterOut:
     """One drifter and its last known position."""
-    return DrifterOut.from_row(stored.get_drifter(session, drifter_id))
+    return DrifterOut.from_row(stored.get_drifter(session, drifter_id), services.settings.overdue_grace_s)
 
 
 @router.get(
