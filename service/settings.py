@@ -108,7 +108,7 @@ class Settings(BaseSettings):
         "model's last (first) matrix and say so in the track's validity property, or refuse it (422 log-rejected)"
     )
     prediction_max_horizon_s: float = Field(
-        30 * 86400.0, gt=0, le=366 * 86400.0,
+        30 * 86400.0, gt=0,
         description="latest time a prediction may ask for, in seconds after the drifter's last fix (422 above)",
     )
     overdue_grace_s: float = Field(

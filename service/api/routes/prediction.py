@@ -25,7 +25,7 @@ class DrifterUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     surfacing_interval_s: float | None = Field(
-        gt=0, le=366 * 86400.0,
+        gt=0, le=10 * 366 * 86400.0,
         description="seconds between two surfacings the drifter is expected to keep; null: none (never overdue)",
     )
 

@@ -58,4 +58,6 @@ export const api = {
   drifters: () => getAll("drifters?limit=1000"),
   track: (drifterId) => getJSON(`drifters/${id(drifterId)}/track?format=geojson`),
   logs: (drifterId) => getAll(`drifters/${id(drifterId)}/logs?limit=1000`),
+  // default time: the drifter's expected surfacing when it lies ahead, else now
+  prediction: (drifterId) => getJSON(`drifters/${id(drifterId)}/prediction`),
 };

@@ -22,6 +22,7 @@ const state = {
   shade: "",
   drifters: [],
   tracks: new Map(),
+  predictions: new Map(), // drifter id -> prediction document, or {error} when none could be made
   selected: null,
   logs: [],
   cursor: -1,
@@ -144,19 +145,33 @@ function renderLegend(regions, shade) {
   const circle = document.createElement("div");
   circle.className = "legend-row";
   circle.innerHTML = '<span class="swatch circle"></span>90 % credible region (circle of its area)';
-  $("#legend").replaceChildren(...rows, ramp, circle);
+  const predicted = document.createElement("div");
+  predicted.className = "legend-row";
+  predicted.innerHTML = '<span class="swatch predicted"></span>predicted 90 % region at the next surfacing'
+    + ' (<span class="overdue-text">overdue: now</span>)';
+  $("#legend").replaceChildren(...rows, ramp, circle, predicted);
   $("#legend").style.setProperty("--land", LAND);
 }
 
 // ------------------------------------------------------------------- fleet
 
+// a drifter that declares a surfacing interval: its predicted position at its next expected
+// surfacing (or now, once that has passed); a refused prediction is kept as its reason
+const predictionOf = (d) => (d.due_at ? api.prediction(d.id).catch((err) => ({ error: err.message })) : null);
+
 async function loadFleet() {
   const drifters = await api.drifters();
-  const tracks = await Promise.all(drifters.map((d) => api.track(d.id)));
+  const [tracks, predictions] = await Promise.all([
+    Promise.all(drifters.map((d) => api.track(d.id))),
+    Promise.all(drifters.map(predictionOf)),
+  ]);
   state.drifters = drifters;
   state.tracks = new Map(drifters.map((d, i) => [d.id, tracks[i]]));
+  state.predictions = new Map(drifters.map((d, i) => [d.id, predictions[i]]).filter(([, p]) => p));
+  map.overdue = new Set(drifters.filter((d) => d.overdue).map((d) => d.id));
   for (const id of [...map.tracks.keys()]) if (!state.tracks.has(id)) map.removeTrack(id);
   for (const [id, feature] of state.tracks) map.setTrack(id, feature);
+  for (const d of drifters) map.setPrediction(d.id, state.predictions.get(d.id)?.error ? null : state.predictions.get(d.id), d.overdue);
   renderFleetList();
   if (state.selected && state.tracks.has(state.selected)) await selectDrifter(state.selected, { keepCursor: true });
 }
@@ -173,12 +188,33 @@ function renderFleetList() {
     const info = document.createElement("span");
     info.textContent = `${fmtTime(d.last_time)} · ${d.last_region ?? "—"}`;
     button.append(name, info);
+    li.classList.toggle("overdue", Boolean(d.overdue));
+    const next = surfacingNote(d, state.predictions.get(d.id));
+    if (next) {
+      const note = document.createElement("span");
+      note.className = "surfacing";
+      note.dataset.field = "surfacing";
+      note.textContent = next;
+      button.append(note);
+    }
     button.addEventListener("click", () => selectDrifter(d.id));
     li.append(button);
     return li;
   });
   $("#drifter-list").replaceChildren(...items);
   if (!items.length) $("#drifter-list").textContent = "no drifter has posted a log yet";
+}
+
+/** One line on a drifter's next surfacing: when it is due (or since when overdue) and the area
+ * of the predicted 90 % region at that time (or now), or why there is no prediction. */
+function surfacingNote(d, prediction) {
+  if (!d.due_at) return "";
+  const head = d.overdue ? `overdue since ${fmtTime(d.overdue_at)}` : `due ${fmtTime(d.due_at)}`;
+  if (!prediction) return head;
+  if (prediction.error) return `${head} · no prediction: ${prediction.error}`;
+  const at = prediction.predictions[0];
+  const r90 = at.regions.find((r) => r.level === 0.9);
+  return `${head} · 90 % region at ${fmtTime(at.time)}: ${r90.area_km2.toFixed(0)} km²`;
 }
 
 async function selectDrifter(id, { keepCursor = false } = {}) {

@@ -33,11 +33,13 @@ export class FleetMap {
     this.home = null;
     this.view = null;
     this.tracks = new Map(); // drifter id -> {feature, group, marker, credible}
+    this.predictions = new Map(); // drifter id -> {doc, overdue}
+    this.overdue = new Set(); // drifter ids whose marker is marked overdue (set before setTrack)
     this.selected = null;
     this.cursorIndex = -1;
     const root = svgEl("g", { class: "root" }, svg);
     this.layers = Object.fromEntries(
-      ["cells", "regions", "credible", "tracks", "markers", "cursor"].map((name) => [name, svgEl("g", { class: name }, root)]),
+      ["cells", "regions", "predicted", "credible", "tracks", "markers", "cursor"].map((name) => [name, svgEl("g", { class: name }, root)]),
     );
     this.#enablePanZoom();
   }
@@ -65,6 +67,7 @@ export class FleetMap {
     this.home = { x: x0, y: y0, w: x1 - x0, h: y1 - y0 };
     this.fit();
     for (const id of [...this.tracks.keys()]) this.setTrack(id, this.tracks.get(id).feature);
+    for (const [id, { doc, overdue }] of [...this.predictions]) this.setPrediction(id, doc, overdue);
     this.setCursor(this.cursorIndex); // in the new projection
   }
 
@@ -224,11 +227,13 @@ export class FleetMap {
     entry.credible = svgEl("circle", { class: "credible", "data-role": "credible", "data-drifter-id": drifterId,
       cx: lx, cy: ly, r: circleRadiusKm(last.credible_area_km2) }, this.layers.credible);
     const notes = trackNotes(feature);
-    const marker = svgEl("g", { class: `marker${last.outside ? " left-domain" : ""}`, "data-role": "marker",
-      "data-drifter-id": drifterId, "data-outside": String(last.outside), tabindex: 0, role: "button",
+    const late = this.overdue.has(drifterId) ? " overdue" : "";
+    const marker = svgEl("g", { class: `marker${last.outside ? " left-domain" : ""}${late}`, "data-role": "marker",
+      "data-drifter-id": drifterId, "data-outside": String(last.outside), "data-overdue": String(Boolean(late)),
+      tabindex: 0, role: "button",
       "aria-label": `drifter ${drifterId}` }, this.layers.markers);
     svgEl("circle", { cx: lx, cy: ly, fill: confidenceColour(last.posterior) }, marker);
-    svgEl("text", { x: lx, y: ly }, marker).textContent = last.outside ? `${drifterId} (left)` : drifterId;
+    svgEl("text", { x: lx, y: ly }, marker).textContent = `${drifterId}${last.outside ? " (left)" : ""}${late ? " (overdue)" : ""}`;
     svgEl("title", {}, marker).textContent = [`${drifterId} · ${last.time} · posterior ${last.posterior.toFixed(2)}`,
       notes.left, ...notes.held].filter(Boolean).join(" · ");
     const select = (evt) => { evt.stopPropagation(); this.onSelect(drifterId); };
@@ -239,6 +244,24 @@ export class FleetMap {
     entry.marker = marker;
     this.#scaleSymbols();
     this.#styleSelection();
+  }
+
+  /** Draw (or redraw) a drifter's predicted 90 % region (a `GET /drifters/{id}/prediction`
+   * document, its first time), marked overdue when the drifter is; `null` removes it. */
+  setPrediction(drifterId, doc, overdue = false) {
+    for (const el of this.layers.predicted.querySelectorAll(`[data-drifter-id="${CSS.escape(drifterId)}"]`)) el.remove();
+    this.predictions.delete(drifterId);
+    const at = doc?.predictions?.[0];
+    const region = at?.regions.find((r) => r.level === 0.9);
+    if (!region) return;
+    this.predictions.set(drifterId, { doc, overdue });
+    if (!this.proj || !region.polygon?.coordinates.length) return;
+    const path = svgEl("path", { d: multiPolygonPath(region.polygon.coordinates, this.proj),
+      class: `predicted${overdue ? " overdue" : ""}`, "data-role": "prediction", "data-drifter-id": drifterId,
+      "data-time": at.time, "data-area-km2": region.area_km2.toFixed(1) }, this.layers.predicted);
+    const left = at.outside_probability >= 0.005 ? ` · left the domain ${(100 * at.outside_probability).toFixed(0)} %` : "";
+    svgEl("title", {}, path).textContent = `${drifterId}${overdue ? " (overdue)" : ""}: predicted 90 % region at `
+      + `${at.time.replace("T", " ")} · ${region.area_km2.toFixed(0)} km²${left}`;
   }
 
   removeTrack(drifterId) {
