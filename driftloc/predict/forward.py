@@ -220,6 +220,8 @@ def propagate(
     at_step: dict[int, tuple[NDArray[np.float64], float]] = {}
     for chain, weight in zip(members, w, strict=True):
         sched = chain.schedule(n_steps, chain.matrix_at(start.time)) if n_steps else np.zeros(0, np.int64)
+        # the cells that leak (an edge band): a gather there, not a dot over every cell
+        leaks = [(nz, e[nz]) for e in chain.exit for nz in (np.flatnonzero(e),)]
         p, out = p0.copy(), float(start.outside)
         for k in range(n_steps + 1):
             if need[k]:
@@ -228,8 +230,9 @@ def propagate(
             if k == n_steps:
                 break
             m = int(sched[k])
-            if chain.exit:
-                out += float(chain.exit[m] @ p)
+            if leaks:
+                nz, e = leaks[m]
+                out += float(np.sum(e * p[nz]))
             p = chain.P[m].T @ p
     prob = np.empty((when.size, n), dtype=np.float64)
     outside = np.empty(when.size, dtype=np.float64)
