@@ -27,7 +27,7 @@ scored. Distances are km on the model's plane; areas km^2.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import timedelta
 from functools import partial
 
@@ -246,6 +246,9 @@ def run_prediction_evaluation(
     (:data:`~driftloc.evaluation.truth.SETTINGS`), seeded by ``cfg.seed``, summarised."""
     from driftloc.evaluation.truth import SETTINGS
 
+    longest = int(horizon_steps(horizons_days, chain.dt).max())
+    # the truths drift for the longest horizon (a series' truth checks its records cover it)
+    cfg = replace(cfg, steps=(longest,), experiments=("length",))
     ctx = prediction_context(chain, cfg, truth_layer)
     known = SETTINGS
     unknown = [s for s in settings if s not in known]
@@ -256,3 +259,40 @@ def run_prediction_evaluation(
         ctx, oceans, drifters=drifters, horizons_days=horizons_days, particles=particles, seed=cfg.seed
     )
     return summarise_predictions(rows)
+
+
+#: the page's settings on the sample's frozen model (the other record is the sample's record 3)
+PAGE_SETTINGS: tuple[str, ...] = ("rk4", "rk4-perturbed", "rk4-layer")
+#: the page's setting on the tidal series' time-varying model (the forecast clock)
+SERIES_SETTINGS: tuple[str, ...] = ("rk4-forecast",)
+
+
+def page_tables(
+    sample: tuple[Chain, object],
+    series: tuple[Chain, object, float] | None,
+    cfg: object,
+    *,
+    drifters: int,
+    particles: int,
+) -> dict[str, str]:
+    """The page's two prediction tables: ``prediction`` (the sample's model, ``chain`` with its
+    truth layer, :data:`PAGE_SETTINGS`, :data:`HORIZONS_DAYS`) and ``prediction-series`` (the
+    series' time-varying model with its layer and length in days, :data:`SERIES_SETTINGS`, the
+    horizons of :data:`HORIZONS_DAYS` that fit the series, then its last whole day)."""
+    chain, layer = sample
+    out = {
+        "prediction": prediction_table(
+            run_prediction_evaluation(chain, PAGE_SETTINGS, cfg, truth_layer=layer, drifters=drifters, particles=particles)
+        )
+    }
+    if series is not None:
+        s_chain, s_layer, days = series
+        last = float(np.floor(days - 1.0))  # a drift starts at the model's first step and must end in the records
+        horizons = tuple(h for h in HORIZONS_DAYS if h < last) + (last,)
+        out["prediction-series"] = prediction_table(
+            run_prediction_evaluation(
+                s_chain, SERIES_SETTINGS, cfg, truth_layer=s_layer, drifters=drifters, horizons_days=horizons,
+                particles=particles,
+            )
+        )  # fmt: skip
+    return out

@@ -64,7 +64,10 @@ def series_reports():
 
 @pytest.fixture(scope="module")
 def inputs(reports, series_reports) -> PageInputs:
-    return PageInputs(reports["default"], reports["euler"], "| cal d |\n|---|", "| cal e |\n|---|", series_reports)
+    prediction = {"prediction": "| pred |\n|---|", "prediction-series": "| pred s |\n|---|"}
+    return PageInputs(
+        reports["default"], reports["euler"], "| cal d |\n|---|", "| cal e |\n|---|", series_reports, prediction
+    )
 
 
 def test_every_table_on_the_page_is_generated():

@@ -71,9 +71,9 @@ def test_dashboard_shows_predicted_regions_and_overdue_drifters(browser_context,
     overdue = page.locator('[data-role="prediction"][data-drifter-id="late-1"]')
     overdue.wait_for(state="attached")
     assert "overdue" in overdue.get_attribute("class").split()
-    # an overdue drifter: the region for now (the page asked within the last minutes)
+    # an overdue drifter: the region for now (the coming whole hour; the page asked just now)
     now_at = datetime.fromisoformat(overdue.get_attribute("data-time").replace("Z", "+00:00"))
-    assert abs((datetime.now(UTC) - now_at).total_seconds()) < 600
+    assert now_at.minute == now_at.second == 0 and -600 < (now_at - datetime.now(UTC)).total_seconds() <= 3600
     assert float(overdue.get_attribute("data-area-km2")) > 0
     # one on time: the region for its next expected surfacing
     due = page.locator('[data-role="prediction"][data-drifter-id="ontime-2"]')

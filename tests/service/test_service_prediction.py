@@ -10,7 +10,7 @@ import json
 import threading
 import time
 import uuid
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import paho.mqtt.client as mqtt
@@ -115,6 +115,15 @@ async def test_surfacing_interval_makes_a_drifter_due_and_overdue(client, auth, 
     assert r.status_code == 404
     r = await client.patch(f"/drifters/{drifter_id}", json={"surfacing_interval_s": 3600}, headers=auth("drifter", drifter_id))
     assert r.status_code == 403
+
+
+def test_default_time_is_the_due_time_ahead_else_the_coming_hour():
+    from service.api.routes.prediction import default_time
+
+    now = datetime(2026, 1, 2, 10, 20, 5, tzinfo=UTC)
+    assert default_time(now + timedelta(days=1), now) == now + timedelta(days=1)
+    assert default_time(now - timedelta(days=1), now) == datetime(2026, 1, 2, 11, tzinfo=UTC)
+    assert default_time(None, datetime(2026, 1, 2, 11, tzinfo=UTC)) == datetime(2026, 1, 2, 11, tzinfo=UTC)
 
 
 def _overdue_pass(app, settings, dests, now: datetime) -> int:

@@ -15,12 +15,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from driftloc.cellmap import Chain
 from driftloc.evaluation.calibrate import calibrate
 from driftloc.evaluation.config import EvaluationConfig
 from driftloc.evaluation.page.tables import TABLES, PageInputs
 from driftloc.evaluation.page.template import block_names, figures, fill
 from driftloc.evaluation.results import EvaluationReport
 from driftloc.evaluation.runner import run_evaluation
+from driftloc.layer import Layer
 
 #: the settings of the page: the two headline settings first, then the sector-compass ones for
 #: comparison; the other-record truth is record 3 of the sample (3 h later: the shipped sample has
@@ -48,6 +50,9 @@ class PageRun:
     #: days of the tidal series (hourly records): its first day makes the frozen models, and
     #: ``later-day`` drifts from ``series.truth_offset_h`` later through ``max(series.steps)`` steps
     series_days: float = 5.0
+    #: simulated drifters per setting of the prediction tables, and the particles of its cloud
+    prediction_drifters: int = 30
+    prediction_particles: int = 300
 
 
 #: the published page, sized to what one core of a 2-core machine shared by several jobs
@@ -74,6 +79,8 @@ QUICK = PageRun(
     {"r_values": (0.6, 0.8), "q_values": (0.8,), "runs": 2, "steps": (10, 20), "truth": ("heading",)},
     series=EvaluationConfig.quick(runs=3, steps=(2, 4), experiments=("length",), particles=100),
     series_days=3.0,
+    prediction_drifters=3,
+    prediction_particles=50,
 )
 
 
@@ -121,6 +128,7 @@ def regenerate(
     layer = read_layer(sample_path(), depth=SAMPLE_DEPTH_M)
     reports: dict[str, EvaluationReport] = {}
     grids: dict[str, str] = {}
+    chains = {}
     for name, integrator, corner in (("default", "rk4", "default RK4 chain"), ("euler", "euler", "Euler chain")):
         cfg = run.config if name == "default" else replace(run.config, methods=run.euler_methods)
         say(f"{name} model ({integrator}): build")
@@ -132,6 +140,7 @@ def regenerate(
             integrator=integrator,
             log=lambda m: say("    " + m),
         )
+        chains[name] = model.chain
         say(f"{name} model: evaluation")
         reports[name] = run_evaluation(
             model, config=cfg, truth_layer=layer, report_dir=work / "reports" / name, progress=progress
@@ -141,12 +150,14 @@ def regenerate(
             layer, SAMPLE_DT_S, chain_options={"integrator": integrator}, progress=progress, **run.calibration
         )
         grids[name] = result.to_markdown(corner)
+    series = series_reports(work, run, progress=progress, say=say)
     inputs = PageInputs(
         reports["default"],
         reports["euler"],
         grids["default"],
         grids["euler"],
-        series_reports(work, run, progress=progress, say=say),
+        series,
+        prediction_inputs(work, run, chains["default"], layer, say=say),
     )
     text = render(page, inputs)
     written = {str(p.name): p for p in copy_figures(page, reports, out.parent / "img" / "evaluation")}
@@ -187,6 +198,24 @@ def series_reports(
             progress=progress,
         )
     return out
+
+
+def prediction_inputs(work: Path, run: PageRun, chain: Chain, layer: Layer, *, say: Callable[[str], None]) -> dict[str, str]:
+    """The prediction tables (:func:`driftloc.evaluation.prediction.page_tables`): on the sample's
+    default model with the sample as truth layer, and on the tidal series' time-varying model
+    (built by :func:`series_reports` into ``work/models/tidal-time-varying``)."""
+    from driftloc.evaluation.prediction import page_tables
+    from driftloc.model import load_model
+    from driftloc.roms import read_layer
+
+    say("prediction: the sample's model and the series' time-varying model")
+    series = load_model(work / "models" / "tidal-time-varying").chain
+    series_layer = read_layer(work / "tidal.nc", depth=0.0)
+    cfg = replace(run.config, truth_record=TRUTH_RECORD)
+    return page_tables(
+        (chain, layer), (series, series_layer, run.series_days), cfg,
+        drifters=run.prediction_drifters, particles=run.prediction_particles,
+    )  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -43,6 +43,8 @@ class PageInputs:
     calibration_default: str
     calibration_euler: str
     series: Mapping[str, EvaluationReport] = field(default_factory=dict)
+    #: the prediction tables by block name (:func:`driftloc.evaluation.prediction.page_tables`)
+    prediction: Mapping[str, str] = field(default_factory=dict)
 
 
 def _lengths(rep: EvaluationReport) -> list[str]:
@@ -368,4 +370,6 @@ TABLES: dict[str, Callable[[PageInputs], str]] = {
     "forecast-time": lambda p: series.forecast_time(p.series),
     "later-day": lambda p: series.later_day(p.series),
     "later-day-end": lambda p: series.later_day_end(p.series),
+    "prediction": lambda p: p.prediction["prediction"],
+    "prediction-series": lambda p: p.prediction["prediction-series"],
 }

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query
@@ -82,9 +82,18 @@ At = Annotated[
     list[Timestamp] | None,
     Query(
         description=f"times to predict at (ISO 8601, UTC if naive; repeat for several, at most {MAX_TIMES}); "
-        "default: the drifter's expected surfacing when it lies ahead, else now",
+        "default: the drifter's expected surfacing when it lies ahead, else the coming whole hour (now)",
     ),
 ]
+
+
+def default_time(due: datetime | None, now: datetime) -> datetime:
+    """The time a prediction without ``at`` is for: the expected surfacing when it lies ahead,
+    else the coming whole hour (so that the answers of one hour are one cached answer)."""
+    if due is not None and due > now:
+        return due
+    hour = now.replace(minute=0, second=0, microsecond=0)
+    return hour if hour == now else hour + timedelta(hours=1)
 
 
 @router.get(
@@ -99,9 +108,7 @@ def get_prediction(
     surfacing fix (cached per drifter and model version). 422 for a time before the fix, or past
     what the validity policy and the longest horizon allow."""
     if not at:
-        now = datetime.now(UTC)
-        due = get_drifter(session, drifter_id).due_at()
-        at = [due if due is not None and due > now else now]
+        at = [default_time(get_drifter(session, drifter_id).due_at(), datetime.now(UTC))]
     settings = services.settings
     return predict_drifter(
         session, services.registry, services.predictions, drifter_id, at,
