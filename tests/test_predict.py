@@ -224,3 +224,16 @@ def test_track_start_from_a_track_geojson():
         track_start(feature, 4)
     with pytest.raises(ValueError, match="not a localized track"):
         track_start({"type": "Feature", "properties": {}}, 9)
+
+
+def test_a_models_members_are_mixed_with_their_prior():
+    from types import SimpleNamespace
+
+    from driftloc.predict import model_members
+
+    c1, c2 = leaky(11, n_records=1), leaky(12, n_records=1)
+    plain = SimpleNamespace(chain=c1, members=None)
+    assert model_members(plain) == ([c1], [1.0])
+    mixed = SimpleNamespace(chain=c1, members=SimpleNamespace(chains=(c1, c2), prior=np.array([0.25, 0.75])))
+    chains, weights = model_members(mixed)
+    assert chains == [c1, c2] and weights == [0.25, 0.75]

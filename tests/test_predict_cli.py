@@ -23,9 +23,13 @@ def test_predict_from_a_fix_writes_json_geojson_and_png(tmp_path, capsys, wcofs_
     geo, png = tmp_path / "p.geojson", tmp_path / "p.png"
     args = ["predict", "--model", str(wcofs_model.path), "--from", _fix(wcofs_model), "--accuracy-m", "1500"]
     args += ["--at", "2024-10-17T13:00:00Z", "--at", "2024-10-19T01:00:00Z", "--geojson", str(geo), "--plot", str(png)]
-    assert main(args + ["--json", "--cells"]) == 0
+    assert main(args + ["--json", "--cells", "--probabilities"]) == 0
     captured = capsys.readouterr()
     doc = json.loads(captured.out)
+    for p in doc["predictions"]:
+        p_map = p["probability"]
+        assert sum(p_map["p"]) + p["outside_probability"] == pytest.approx(1.0)
+        assert p["most_likely"]["cell"] in p_map["cells"]
     assert [p["time"] for p in doc["predictions"]] == ["2024-10-17T13:00:00Z", "2024-10-19T01:00:00Z"]
     first, last = doc["predictions"]
     assert first["regions"][1]["level"] == 0.9 and first["regions"][1]["cells"]

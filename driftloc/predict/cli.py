@@ -68,7 +68,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
         plot_forecast(model.chain.grid, forecast, args.plot, title=args.title or "")
         print(f"map written to {args.plot}", file=sys.stderr)
-    print(json.dumps(forecast.to_dict(cells=args.cells), indent=None if args.json else 2))
+    doc = forecast.to_dict(cells=args.cells, probabilities=args.probabilities)
+    print(json.dumps(doc, indent=None if args.json else 2))
     for p in forecast.predictions:
         r90 = p.region(0.9)
         where = (
@@ -114,5 +115,10 @@ def add_cli(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--plot", default=None, help="write a PNG map of the regions over the coast")
     p.add_argument("--title", default=None, help="title of the map")
     p.add_argument("--cells", action="store_true", help="list the regions' cell ids in the JSON")
+    p.add_argument(
+        "--probabilities",
+        action="store_true",
+        help="add each time's probability map to the JSON (cell ids and probabilities of the cells with any)",
+    )
     p.add_argument("--json", action="store_true", help="print the JSON on one line")
     p.set_defaults(func=cmd_predict)

@@ -79,8 +79,13 @@ def predict(
 
 
 def model_members(model: Model) -> tuple[list[Chain], list[float]]:
-    """The chains a prediction averages over and their weights: the model's chain (weight 1)."""
-    return [model.chain], [1.0]
+    """The chains a prediction averages over and their weights: a model's forecast-error
+    members (``model.members``: ``chains`` and their ``prior``) when it has them, else its one
+    chain with weight 1."""
+    members = getattr(model, "members", None)
+    if members is None:
+        return [model.chain], [1.0]
+    return list(members.chains), [float(w) for w in members.prior]
 
 
 def model_info(model: Model) -> dict[str, Any]:

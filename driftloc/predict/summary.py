@@ -92,9 +92,10 @@ class Prediction:
                 return r
         raise KeyError(f"no {level:g} region; levels are {[r.level for r in self.regions]}")
 
-    def to_dict(self, cells: bool = True, polygons: bool = False) -> dict[str, Any]:
-        """JSON-ready summaries (no probability map); ``cells``: with the regions' cell ids,
-        ``polygons``: with their outlines (``polygon``, GeoJSON MultiPolygon)."""
+    def to_dict(self, cells: bool = True, polygons: bool = False, probabilities: bool = False) -> dict[str, Any]:
+        """JSON-ready summaries; ``cells``: with the regions' cell ids, ``polygons``: with their
+        outlines (``polygon``, GeoJSON MultiPolygon), ``probabilities``: with the probability
+        map as ``{"cells": [...], "p": [...]}`` over the cells of non-zero probability."""
         out: dict[str, Any] = {
             "time": iso(self.time),
             "most_likely": {
@@ -108,6 +109,9 @@ class Prediction:
             "regions": [],
             "metastable": None if self.metastable is None else _region_at_dict(self.metastable),
         }
+        if probabilities:
+            nz = np.flatnonzero(self.probability > 0)
+            out["probability"] = {"cells": nz.tolist(), "p": self.probability[nz].tolist()}
         for r in self.regions:
             doc: dict[str, Any] = {
                 "level": r.level,
@@ -214,14 +218,16 @@ class Forecast:
     members: int = 1
     model: dict[str, Any] = field(default_factory=dict)
 
-    def to_dict(self, cells: bool = True, polygons: bool = False) -> dict[str, Any]:
+    def to_dict(self, cells: bool = True, polygons: bool = False, probabilities: bool = False) -> dict[str, Any]:
         """JSON-ready form: the start, one summary per time (:meth:`Prediction.to_dict`),
         warnings, validity."""
         return {
             "start": self.start,
             "model": self.model,
             "members": self.members,
-            "predictions": [p.to_dict(cells=cells, polygons=polygons) for p in self.predictions],
+            "predictions": [
+                p.to_dict(cells=cells, polygons=polygons, probabilities=probabilities) for p in self.predictions
+            ],
             "warnings": list(self.warnings),
             "validity": self.validity,
         }
