@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,19 +53,20 @@ class Live:
     operator_key: str
 
 
-@pytest.fixture(scope="module")
-def live_service(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
-    """The service as operators run it (its first start prints an admin key); the sample model
-    already built by the ``app`` fixture; an operator key for the page."""
-    tmp = tmp_path_factory.mktemp("dashboard")
+@contextmanager
+def live(model_dir: Path, tmp: Path, **env: str) -> Iterator[Live]:
+    """The service as operators run it (its first start prints an admin key) on a scratch
+    database in ``tmp``, with the models of ``model_dir`` and the settings ``env`` added; an
+    operator key for the page."""
     with scratch_database(None, tmp) as url:
-        env = {
+        environ = {
             **os.environ,
             "DRIFTLOC_DATABASE_URL": url,
-            "DRIFTLOC_MODEL_DIR": str(settings.model_dir),
+            "DRIFTLOC_MODEL_DIR": str(model_dir),
             "DRIFTLOC_BOOTSTRAP_SAMPLE": "true",
+            **env,
         }
-        with running_service(env, cwd=tmp) as service:
+        with running_service(environ, cwd=tmp) as service:
             admin = service.bootstrap_key()
             assert admin, service.stderr()
             engine = make_engine(url, pool_size=1)
@@ -72,6 +74,13 @@ def live_service(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Ite
                 operator = create_key(session, "operator", name="dashboard test").key
             engine.dispose()
             yield Live(service, {"Authorization": f"Bearer {admin}"}, operator)
+
+
+@pytest.fixture(scope="module")
+def live_service(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    """:func:`live` with the sample model already built by the ``app`` fixture."""
+    with live(settings.model_dir, tmp_path_factory.mktemp("dashboard")) as service:
+        yield service
 
 
 def save_screenshot(page: Any, path: Path) -> None:

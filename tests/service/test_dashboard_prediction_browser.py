@@ -7,7 +7,6 @@ to predict from the sample's 2024 fixes to today."""
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import Any
@@ -15,31 +14,15 @@ from typing import Any
 import httpx
 import pytest
 
-from service.storage.engine import make_engine, make_sessionmaker
-from service.storage.keys import create_key
-from tests.service.test_dashboard_browser import TIMEOUT_MS, browser_context  # noqa: F401 - a fixture
-from tests.support.localserver import running_service, scratch_database
+from tests.service.test_dashboard_browser import TIMEOUT_MS, Live, browser_context, live  # noqa: F401 - a fixture
 
 
 @pytest.fixture(scope="module")
-def live(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, dict[str, str], str]]:
+def live_long(settings, app, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    """The service with a horizon reaching from the sample's 2024 fixes to today."""
     tmp = tmp_path_factory.mktemp("dashboard-prediction")
-    with scratch_database(None, tmp) as url:
-        env = {
-            **os.environ,
-            "DRIFTLOC_DATABASE_URL": url,
-            "DRIFTLOC_MODEL_DIR": str(settings.model_dir),
-            "DRIFTLOC_BOOTSTRAP_SAMPLE": "true",
-            "DRIFTLOC_PREDICTION_MAX_HORIZON_S": str(10 * 366 * 86400),
-        }
-        with running_service(env, cwd=tmp) as service:
-            admin = service.bootstrap_key()
-            assert admin, service.stderr()
-            engine = make_engine(url, pool_size=1)
-            with make_sessionmaker(engine)() as session:
-                operator = create_key(session, "operator", name="prediction test").key
-            engine.dispose()
-            yield service.base_url, {"Authorization": f"Bearer {admin}"}, operator
+    with live(settings.model_dir, tmp, DRIFTLOC_PREDICTION_MAX_HORIZON_S=str(10 * 366 * 86400)) as service:
+        yield service
 
 
 def _post(base: str, headers: dict[str, str], drifter: str, log: Any, interval_s: float) -> dict[str, Any]:
@@ -50,8 +33,8 @@ def _post(base: str, headers: dict[str, str], drifter: str, log: Any, interval_s
     return r.json()
 
 
-def test_dashboard_shows_predicted_regions_and_overdue_drifters(browser_context, live, make_log, tmp_path):  # noqa: F811
-    base, admin, operator = live
+def test_dashboard_shows_predicted_regions_and_overdue_drifters(browser_context, live_long, make_log, tmp_path):  # noqa: F811
+    base, admin, operator = live_long.service.base_url, live_long.admin, live_long.operator_key
     late = _post(base, admin, "late-1", make_log(31, steps=4), 86400.0)  # due a day after its 2024 fix
     ahead = _post(base, admin, "ontime-2", make_log(32, steps=4), 5 * 365 * 86400.0)  # due in 5 years
     assert late["overdue"] is True and ahead["overdue"] is False

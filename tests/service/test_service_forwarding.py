@@ -16,7 +16,8 @@ import socket
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import timedelta
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -278,35 +279,52 @@ def _broker_up() -> bool:
         return False
 
 
-@pytest.mark.skipif(not _broker_up(), reason=f"no MQTT broker on {MQTT_HOST}:{MQTT_PORT} (Mosquitto)")
-async def test_mqtt_subscriber_receives_the_track_summary_at_qos_1(app, client, settings, drifter_id, make_log):
-    _drain(app)
-    prefix = f"driftloc-test-{uuid.uuid4().hex[:8]}"
-    got: list[mqtt.MQTTMessage] = []
-    subscribed, arrived = threading.Event(), threading.Event()
-    sub = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"sub-{prefix}")
+@dataclass
+class Subscription:
+    """What a subscriber to ``prefix/#`` received; ``arrived`` is set once ``enough(got)``."""
+
+    prefix: str
+    got: list[mqtt.MQTTMessage] = field(default_factory=list)
+    arrived: threading.Event = field(default_factory=threading.Event)
+
+
+@contextmanager
+def mqtt_subscription(enough: Callable[[list[mqtt.MQTTMessage]], bool]) -> Iterator[Subscription]:
+    """A QoS 1 subscriber on the real broker to a fresh topic prefix, subscribed when entered."""
+    out = Subscription(f"driftloc-test-{uuid.uuid4().hex[:8]}")
+    subscribed = threading.Event()
+    sub = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"sub-{out.prefix}")
     sub.on_subscribe = lambda *a: subscribed.set()
 
     def on_message(_c: Any, _u: Any, msg: mqtt.MQTTMessage) -> None:
-        got.append(msg)
-        if len(got) >= 2:
-            arrived.set()
+        out.got.append(msg)
+        if enough(out.got):
+            out.arrived.set()
 
     sub.on_message = on_message
     sub.connect(MQTT_HOST, MQTT_PORT)
     sub.loop_start()
     try:
-        sub.subscribe(f"{prefix}/#", qos=1)
+        sub.subscribe(f"{out.prefix}/#", qos=1)
         assert subscribed.wait(10)
+        yield out
+    finally:
+        sub.disconnect()
+        sub.loop_stop()
+
+
+@pytest.mark.skipif(not _broker_up(), reason=f"no MQTT broker on {MQTT_HOST}:{MQTT_PORT} (Mosquitto)")
+async def test_mqtt_subscriber_receives_the_track_summary_at_qos_1(app, client, settings, drifter_id, make_log):
+    _drain(app)
+    with mqtt_subscription(lambda got: len(got) >= 2) as subscription:
+        prefix = subscription.prefix
         fwd = _forwarder(settings, forward_mqtt_url=f"mqtt://{MQTT_HOST}:{MQTT_PORT}", forward_mqtt_topic_prefix=prefix)
         summary = await _upload(client, drifter_id, make_log(805, steps=6))
         _, done = fwd.run_once()
         fwd.close()
         assert (done.delivered, done.failed) == (2, 0)  # track and surfaced, both acknowledged by the broker
-        assert arrived.wait(10)
-    finally:
-        sub.disconnect()
-        sub.loop_stop()
+        assert subscription.arrived.wait(10)
+    got = subscription.got
     by_topic = {m.topic: m for m in got}
     track = by_topic[f"{prefix}/{drifter_id}/track"]
     assert track.qos == 1 and json.loads(track.payload)["data"] == summary

@@ -7,15 +7,12 @@ webhook receiver and the real Mosquitto broker."""
 from __future__ import annotations
 
 import json
-import threading
 import time
 import uuid
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-import paho.mqtt.client as mqtt
 import pytest
-from paho.mqtt.enums import CallbackAPIVersion
 from sqlalchemy import select
 
 from service.forwarding.config import destinations
@@ -29,6 +26,7 @@ from tests.service.test_service_forwarding import (  # noqa: F401 - receiver is 
     _drain,
     _forwarder,
     _upload,
+    mqtt_subscription,
     receiver,
 )
 
@@ -183,40 +181,21 @@ async def test_overdue_event_once_per_spell_to_a_webhook(app, client, settings, 
 @pytest.mark.skipif(not _broker_up(), reason=f"no MQTT broker on {MQTT_HOST}:{MQTT_PORT} (Mosquitto)")
 async def test_overdue_event_reaches_the_mqtt_broker(app, client, settings, auth, drifter_id, make_log):
     _drain(app)
-    prefix = f"driftloc-test-{uuid.uuid4().hex[:8]}"
-    got: list[mqtt.MQTTMessage] = []
-    subscribed, arrived = threading.Event(), threading.Event()
-    sub = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"sub-{prefix}")
-    sub.on_subscribe = lambda *a: subscribed.set()
-
-    def on_message(_c: Any, _u: Any, msg: mqtt.MQTTMessage) -> None:
-        got.append(msg)
-        if msg.topic.endswith("/overdue"):
-            arrived.set()
-
-    sub.on_message = on_message
-    sub.connect(MQTT_HOST, MQTT_PORT)
-    sub.loop_start()
-    try:
-        sub.subscribe(f"{prefix}/#", qos=1)
-        assert subscribed.wait(10)
-        update = {"forward_mqtt_url": f"mqtt://{MQTT_HOST}:{MQTT_PORT}", "forward_mqtt_topic_prefix": prefix,
-                  "forward_mqtt_events": ["overdue"]}
+    with mqtt_subscription(lambda got: any(m.topic.endswith("/overdue") for m in got)) as subscription:
+        update = {"forward_mqtt_url": f"mqtt://{MQTT_HOST}:{MQTT_PORT}",
+                  "forward_mqtt_topic_prefix": subscription.prefix, "forward_mqtt_events": ["overdue"]}
         fwd = _forwarder(settings, **update)
         summary = await _upload(client, drifter_id, make_log(906, steps=2))
         await client.patch(f"/drifters/{drifter_id}", json={"surfacing_interval_s": 86400}, headers=auth("operator"))
         check = _fix_time(summary) + timedelta(days=2)
         assert _overdue_pass(app, settings, destinations(settings.model_copy(update=update)), check) >= 1
         deadline = time.monotonic() + 10
-        while not arrived.is_set() and time.monotonic() < deadline:
+        while not subscription.arrived.is_set() and time.monotonic() < deadline:
             fwd.run_once()
-            arrived.wait(0.2)
+            subscription.arrived.wait(0.2)
         fwd.close()
-        assert arrived.is_set()
-    finally:
-        sub.disconnect()
-        sub.loop_stop()
-    (msg,) = [m for m in got if m.topic == f"{prefix}/{drifter_id}/overdue"]
+        assert subscription.arrived.is_set()
+    (msg,) = [m for m in subscription.got if m.topic == f"{subscription.prefix}/{drifter_id}/overdue"]
     doc = json.loads(msg.payload)
     assert msg.qos == 1 and doc["event"] == "overdue" and doc["log_id"] == summary["log_id"]
     assert doc["data"]["prediction"]["predictions"][0]["time"] == _iso(check)
