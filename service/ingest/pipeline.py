@@ -18,8 +18,10 @@ upload in ``bench/service_load.py``, too little for a second code path.
 
 Idempotency: a second upload of the same ``(drifter_id, log_id)`` with the same content gets the
 stored result (``done``) or the stored problem (``failed``); an ``unmatched`` log is matched again
-(a model may have been registered since); a log still being processed elsewhere is waited for,
-and one whose lease expired (its process died) is taken over. Other content under the same id is
+(a model may have been registered since); a log still being processed elsewhere is
+:class:`~service.errors.LogInProgress` at once (the gateways wait and look again:
+:meth:`service.services.Services.upload_async`), and one whose lease expired (its process died)
+is taken over. Other content under the same id is
 a :class:`~service.errors.LogConflict`. The lease is a random token: only its holder may write the
 result, so a log is processed into one stored result even under concurrent duplicates.
 
@@ -36,7 +38,6 @@ import contextlib
 import functools
 import logging
 import threading
-import time
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -45,7 +46,7 @@ from typing import Literal
 import numba
 import numpy as np
 from sqlalchemy import and_, bindparam, insert, or_, select, update
-from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 
@@ -68,6 +69,7 @@ from service.errors import (
     problem_for,
 )
 from service.ingest.dropped import DROPPED
+from service.ingest.known import KnownDrifters
 from service.ingest.leases import ABANDONED, claim, lease_until, reopen
 from service.ingest.parse import check_times, content_hash, parse_upload
 from service.schemas import LogOut, PointOut, RegionOut, check_drifter_id, log_path
@@ -89,12 +91,13 @@ class IngestOptions:
     """Timing of the idempotency protocol (see the module docstring) and the log limits."""
 
     lease_s: float = 60.0
-    inflight_wait_s: float = 20.0
-    poll_s: float = 0.01
-    numba_threads: int = 1  #: threads of one localization (requests run in parallel anyway)
-    #: bounds the localizations running at once in this process (``None``: no bound); the
-    #: ingest threads waiting for a slot still do their database work in parallel
+    numba_threads: int = 1  #: threads of one localization (``Settings.numba_threads_per_localization``)
+    #: bounds the localizations running at once in this process, whoever runs them (uploads, the
+    #: recovery sweep, reprocessing; ``None``: no bound): ``Settings.concurrency`` slots
     localize_slots: threading.Semaphore | None = field(default=None, compare=False)
+    #: the drifters this process knows to be stored, whose row an upload need not add (``None``:
+    #: every upload adds it unless it exists)
+    known_drifters: KnownDrifters | None = field(default=None, compare=False)
     max_future_s: float | None = 3600.0  #: how far in the future a log may end (clock skew)
     #: refuse (422) a log whose track would carry warnings (``LocalizeOptions(strict=True)``)
     strict_fixes: bool = False
@@ -227,7 +230,9 @@ def ingest_log(
     check_times(compass_log, options.max_future_s)  # again for callers other than ingest_upload
     digest = content_hash(compass_log)
     token = uuid.uuid4().hex
-    stored = _store_received(session, registry, drifter_id, compass_log, raw, digest, token, options.lease_s)
+    stored = _store_received(
+        session, registry, drifter_id, compass_log, raw, digest, token, options.lease_s, known=options.known_drifters
+    )
     if stored is not None:
         row, match = stored
         return IngestResult(process_log(session, registry, row, compass_log, token, options=options, match=match), False)
@@ -262,9 +267,12 @@ def _store_received(
     digest: str,
     token: str,
     lease_s: float,
+    *,
+    known: KnownDrifters | None = None,
 ) -> tuple[Log, Match] | None:
-    """Insert the log as ``received`` holding the lease ``token`` and find its model in the same
-    transaction (one transaction less per upload); ``None`` if the log exists."""
+    """Insert the log as ``received`` holding the lease ``token`` (and its drifter, unless
+    ``known`` knows it) and find its model in the same transaction (one transaction less per
+    upload); ``None`` if the log exists."""
     now = utcnow()
     values = {
         "drifter_id": drifter_id,
@@ -285,8 +293,20 @@ def _store_received(
     }
     conn = session.connection()
     dialect = conn.dialect.name
-    conn.execute(_ADD_DRIFTER[dialect], {"id": drifter_id, "created_at": now})
-    log_pk = conn.execute(_ADD_LOG[dialect], values).scalar()
+    skipped = known is not None and drifter_id in known
+    if not skipped:
+        conn.execute(_ADD_DRIFTER[dialect], {"id": drifter_id, "created_at": now})
+    try:
+        log_pk = conn.execute(_ADD_LOG[dialect], values).scalar()
+    except IntegrityError:
+        if not skipped:
+            raise
+        session.rollback()  # the drifter is not stored after all: add it
+        assert known is not None
+        known.discard(drifter_id)
+        return _store_received(session, registry, drifter_id, compass_log, raw, digest, token, lease_s, known=known)
+    if known is not None:
+        known.add(drifter_id)
     if log_pk is None:  # stored already
         session.rollback()
         return None
@@ -307,10 +327,8 @@ def _resume(
     retry_failed: bool = False,
 ) -> IngestResult:
     """A re-upload: replay the stored outcome, take over an abandoned or unmatched log, or
-    wait for the request processing it; with ``retry_failed`` a ``failed`` log is reopened (once)
-    and processed again."""
-    deadline = time.monotonic() + options.inflight_wait_s
-    delay = options.poll_s
+    :class:`LogInProgress` while another request holds it (one look: the caller decides whether
+    to wait); with ``retry_failed`` a ``failed`` log is reopened (once) and processed again."""
     while True:
         row = session.scalars(
             select(Log)
@@ -335,15 +353,12 @@ def _resume(
         token = claim(session, row, options.lease_s, options.max_attempts)
         if token is not None:
             return IngestResult(process_log(session, registry, row, compass_log, token, options=options), False)
-        if time.monotonic() >= deadline:
-            raise LogInProgress(
-                f"log {compass_log.log_id!r} of drifter {drifter_id!r} is being processed by "
-                "another request; retry shortly",
-                headers={"Retry-After": "1"},
-                log_url=log_path(drifter_id, compass_log.log_id),
-            )
-        time.sleep(delay)
-        delay = min(2 * delay, 0.2)
+        raise LogInProgress(
+            f"log {compass_log.log_id!r} of drifter {drifter_id!r} is being processed by "
+            "another request; retry shortly",
+            headers={"Retry-After": "1"},
+            log_url=log_path(drifter_id, compass_log.log_id),
+        )
 
 
 def reprocess_log(
@@ -469,7 +484,7 @@ def process_log(
         record = match
         check_work(record, compass_log, options.max_work)
         loaded = registry.load(record)
-        track = _localize(loaded, compass_log, options)
+        track = localize_loaded(loaded, compass_log, options)
         return _store_track(session, row, token, record, loaded, track)
     except (NoMatchingModel, LogRejected) as exc:
         session.rollback()
@@ -499,7 +514,10 @@ def check_work(record: ModelRecord, compass_log: CompassLog, max_work: int | Non
 _numba_threads = threading.local()
 
 
-def _localize(loaded: LoadedModel, compass_log: CompassLog, options: IngestOptions) -> Track:
+def localize_loaded(loaded: LoadedModel, compass_log: CompassLog, options: IngestOptions) -> Track:
+    """The track of ``compass_log`` on the cached model ``loaded``, as every upload localizes it
+    (its metastable regions, the options' fix and validity rules, within the localization
+    slots); :class:`LogRejected` when the model refuses the log."""
     threads = min(options.numba_threads, numba.config.NUMBA_NUM_THREADS)
     if getattr(_numba_threads, "n", None) != threads:
         numba.set_num_threads(threads)  # for this thread
