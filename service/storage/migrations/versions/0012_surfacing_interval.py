@@ -6,7 +6,7 @@ set by an operator; NULL: not declared, never overdue) and ``drifters.overdue_lo
 a newer log starts a new spell). Drifters stored before this revision keep them NULL.
 
 Revision ID: 0012_surfacing_interval
-Revises: 0010_outside_and_held
+Revises: 0011_forecast_reader
 Create Date: 2026-12-25
 """
 
@@ -16,7 +16,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0012_surfacing_interval"
-down_revision: str | None = "0010_outside_and_held"
+down_revision: str | None = "0011_forecast_reader"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
@@ -27,6 +27,6 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    # ALTER TABLE ... DROP COLUMN (SQLite 3.35+), as 0010: no batch copy of ``drifters``
+    # ALTER TABLE ... DROP COLUMN (SQLite 3.35+): no batch copy of ``drifters``
     op.drop_column("drifters", "overdue_log_pk")
     op.drop_column("drifters", "surfacing_interval_s")
