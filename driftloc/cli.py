@@ -1,4 +1,4 @@
-"""Command line: ``driftloc build | analyze | localize | evaluate | plot | demo``.
+"""Command line: ``driftloc build | analyze | localize | evaluate | plot | demo | predict``.
 
 Errors a user can cause (bad files, bad logs, corrupt models) print one line naming the problem
 and exit with status 2; progress goes to stderr, results to stdout.
@@ -498,6 +498,7 @@ PLUGINS = {
     "calibrate": "driftloc.evaluation.calibrate_cli",
     "demo": "driftloc.demo",
     "plot": "driftloc.plot",
+    "predict": "driftloc.predict.cli",
 }
 
 
