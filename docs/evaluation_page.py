@@ -37,11 +37,13 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this checkout's driftloc
 
+from driftloc.cellmap import Chain  # noqa: E402
 from driftloc.evaluation.calibrate import calibrate  # noqa: E402
 from driftloc.evaluation.config import EvaluationConfig  # noqa: E402
 from driftloc.evaluation.report.page import TABLES, PageInputs  # noqa: E402
 from driftloc.evaluation.results import EvaluationReport  # noqa: E402
 from driftloc.evaluation.runner import run_evaluation  # noqa: E402
+from driftloc.layer import Layer  # noqa: E402
 
 # ------------------------------------------------------------------------------- the template
 
@@ -132,6 +134,9 @@ class PageRun:
     #: days of the tidal series (hourly records): its first day makes the frozen models, and
     #: ``later-day`` drifts from ``series.truth_offset_h`` later through ``max(series.steps)`` steps
     series_days: float = 5.0
+    #: simulated drifters per setting of the prediction tables, and the particles of its cloud
+    prediction_drifters: int = 30
+    prediction_particles: int = 300
 
 
 #: the published page, sized to what one core of a 2-core machine shared by several jobs
@@ -158,6 +163,8 @@ QUICK = PageRun(
     {"r_values": (0.6, 0.8), "q_values": (0.8,), "runs": 2, "steps": (10, 20), "truth": ("heading",)},
     series=EvaluationConfig.quick(runs=3, steps=(2, 4), experiments=("length",), particles=100),
     series_days=3.0,
+    prediction_drifters=3,
+    prediction_particles=50,
 )
 
 
@@ -205,6 +212,7 @@ def regenerate(
     layer = read_layer(sample_path(), depth=SAMPLE_DEPTH_M)
     reports: dict[str, EvaluationReport] = {}
     grids: dict[str, str] = {}
+    chains = {}
     for name, integrator, corner in (("default", "rk4", "default RK4 chain"), ("euler", "euler", "Euler chain")):
         cfg = run.config if name == "default" else replace(run.config, methods=run.euler_methods)
         say(f"{name} model ({integrator}): build")
@@ -216,6 +224,7 @@ def regenerate(
             integrator=integrator,
             log=lambda m: say("    " + m),
         )
+        chains[name] = model.chain
         say(f"{name} model: evaluation")
         reports[name] = run_evaluation(
             model, config=cfg, truth_layer=layer, report_dir=work / "reports" / name, progress=progress
@@ -225,12 +234,14 @@ def regenerate(
             layer, SAMPLE_DT_S, chain_options={"integrator": integrator}, progress=progress, **run.calibration
         )
         grids[name] = result.to_markdown(corner)
+    series = series_reports(work, run, progress=progress, say=say)
     inputs = PageInputs(
         reports["default"],
         reports["euler"],
         grids["default"],
         grids["euler"],
-        series_reports(work, run, progress=progress, say=say),
+        series,
+        prediction_inputs(work, run, chains["default"], layer, say=say),
     )
     text = render(page, inputs)
     written = {str(p.name): p for p in copy_figures(page, reports, out.parent / "img" / "evaluation")}
@@ -271,6 +282,24 @@ def series_reports(
             progress=progress,
         )
     return out
+
+
+def prediction_inputs(work: Path, run: PageRun, chain: Chain, layer: Layer, *, say: Callable[[str], None]) -> dict[str, str]:
+    """The prediction tables (:func:`driftloc.evaluation.prediction.page_tables`): on the sample's
+    default model with the sample as truth layer, and on the tidal series' time-varying model
+    (built by :func:`series_reports` into ``work/models/tidal-time-varying``)."""
+    from driftloc.evaluation.prediction import page_tables
+    from driftloc.model import load_model
+    from driftloc.roms import read_layer
+
+    say("prediction: the sample's model and the series' time-varying model")
+    series = load_model(work / "models" / "tidal-time-varying").chain
+    series_layer = read_layer(work / "tidal.nc", depth=0.0)
+    cfg = replace(run.config, truth_record=TRUTH_RECORD)
+    return page_tables(
+        (chain, layer), (series, series_layer, run.series_days), cfg,
+        drifters=run.prediction_drifters, particles=run.prediction_particles,
+    )  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -27,6 +27,7 @@ from service.ingest.pipeline import (
     reprocess_failed,
     reprocess_rejected,
 )
+from service.prediction import PredictionCache
 from service.settings import Settings, warn_deprecated
 from service.storage.engine import make_engine, make_read_sessionmaker, make_sessionmaker, pinned_session
 from service.storage.keys import KeyStore
@@ -91,6 +92,8 @@ class Services:
     keys: KeyStore
     #: the uploads in progress (HTTP or zenoh), for their byte-identical duplicates (:meth:`upload_async`)
     twins: _Twins = field(default_factory=_Twins)
+    #: the prediction answers this process gave (:func:`service.prediction.predict_drifter`)
+    predictions: PredictionCache = field(default_factory=PredictionCache)
 
     def authenticate(self, api_key: str | None) -> Principal:
         """The caller of an upload that carried ``api_key`` (zenoh: its attachment or envelope),
