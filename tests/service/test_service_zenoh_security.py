@@ -274,15 +274,23 @@ def test_only_the_gateway_receives_queries_and_uploads(app, connect, drifter1, u
     assert len(rogues) == 6
 
 
-def test_only_track_readers_receive_tracks_and_only_the_gateway_publishes_them(connect, gateway):
+#: every identity of the test's users.txt but the gateway: none may publish a track
+FORGERS = tuple(user for user in USERS if user != "gateway")
+
+
+@pytest.mark.parametrize("forger_user", FORGERS)
+def test_only_track_readers_receive_tracks_and_only_the_gateway_publishes_them(connect, gateway, forger_user):
+    """A put on the tracks key by any user but the gateway reaches no track reader (a second
+    session of the track reader itself included: readers may subscribe, not publish)."""
     reader_sub, tracks = _collect(connect("tracks"), "driftloc/tracks/**")
     eavesdroppers: queue.Queue = queue.Queue()
     subs = [reader_sub] + [
         connect(user).declare_subscriber("driftloc/tracks/**", lambda s, u=user: eavesdroppers.put(u))
         for user in ("drifter-1", "drifter-2", "nobody")
     ]
-    forger = connect("drifter-2")
-    forger.put(track_key("drifter-2"), json.dumps({"drifter_id": "drifter-2", "forged": True}))
+    forger = connect(forger_user)  # its own session: a session's own puts reach its subscribers locally
+    forged = json.dumps({"drifter_id": "drifter-2", "forged": forger_user})
+    forger.put(track_key("drifter-2"), forged)
     deadline = time.monotonic() + WAIT_S
     seen: list[dict] = []
     while not any(doc.get("probe") for doc in seen):  # until the reader gets the gateway's put
@@ -293,11 +301,11 @@ def test_only_track_readers_receive_tracks_and_only_the_gateway_publishes_them(c
                 seen.append(json.loads(tracks.get(timeout=0.2)[1]))
         except queue.Empty:
             pass
-    forger.put(track_key("drifter-2"), json.dumps({"drifter_id": "drifter-2", "forged": True}))
+    forger.put(track_key("drifter-2"), forged)
     time.sleep(QUIET_S)  # the forged puts had as long as the gateway's needed, and more
     while not tracks.empty():
         seen.append(json.loads(tracks.get()[1]))
-    assert not [doc for doc in seen if doc.get("forged")], "a drifter published a track"
+    assert not [doc for doc in seen if doc.get("forged")], f"{forger_user} published a track"
     assert eavesdroppers.empty(), f"{eavesdroppers.get()} received a track without the right"
     assert len(subs) == 4
 
