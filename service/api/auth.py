@@ -19,6 +19,7 @@ from service.access import Principal, challenge, invalid_key, missing_key
 from service.api.problems import refuse
 from service.api.ratelimit import FailureLimiter
 from service.errors import Unauthorized
+from service.storage.keys import key_id_of
 
 #: the audit log of refused requests (the same logger as :mod:`service.access`)
 log = logging.getLogger("service.auth")
@@ -55,6 +56,15 @@ def bearer_token(authorization: str | None) -> str:
     return token
 
 
+def presented_key_id(authorization: str | None) -> str | None:
+    """The id of the well-formed key in an ``Authorization: Bearer`` header, else ``None``
+    (nothing looked up)."""
+    if authorization is None:
+        return None
+    scheme, _, token = authorization.strip().partition(" ")
+    return key_id_of(token.strip()) if scheme.lower() == "bearer" else None
+
+
 Authenticate = Callable[[str], Principal]
 
 
@@ -84,19 +94,23 @@ class AuthMiddleware:
             await self.app(scope, receive, send)
             return
         header = next((v for k, v in scope.get("headers", ()) if k == b"authorization"), None)
-        client = scope.get("client")
+        authorization = header.decode("latin-1") if header is not None else None
+        client = scope.get("client")  # behind a trusted proxy, the address it forwarded (uvicorn)
         address = client[0] if client else "unknown"
+        counted = self.failures.client(address, presented_key_id(authorization)) if self.failures else address
         try:
             if self.failures is not None:
-                self.failures.check(address)  # 429 past the limit: no key lookup at all
-            token = bearer_token(header.decode("latin-1") if header is not None else None)
+                self.failures.check(counted)  # 429 past the limit: no key lookup at all
+            token = bearer_token(authorization)
             principal = self.cached(token) or await anyio.to_thread.run_sync(self.authenticate, token)
         except Exception as exc:  # Unauthorized, TooManyFailures, or the database is away (503)
             if isinstance(exc, Unauthorized):
                 log.info("%s %s refused: %s", scope.get("method"), scope["path"], exc.detail)
                 if self.failures is not None:
-                    self.failures.failed(address)
+                    self.failures.failed(counted)
             await refuse(exc, scope, receive, send)
             return
+        if self.failures is not None:
+            self.failures.succeeded(principal.key_id)
         scope.setdefault("state", {})["principal"] = principal
         await self.app(scope, receive, send)

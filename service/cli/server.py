@@ -47,6 +47,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         "service.api.app:create_app", factory=True, host=args.host, port=args.port,
         workers=workers, access_log=not args.no_access_log,
         log_level=args.log_level, timeout_worker_healthcheck=settings.worker_healthcheck_s,
+        proxy_headers=True, forwarded_allow_ips=args.forwarded_allow_ips,
     )
     return 0
 
@@ -103,6 +104,10 @@ def add_server_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]
                    help="worker processes (default DRIFTLOC_WORKERS, 1; always 1 on SQLite)")
     s.add_argument("--log-level", default="info")
     s.add_argument("--no-access-log", action="store_true")
+    s.add_argument("--forwarded-allow-ips", default=None, metavar="IPS",
+                   help="comma-separated addresses or networks of the reverse proxies whose "
+                   "X-Forwarded-For and X-Forwarded-Proto are trusted (uvicorn's; '*' trusts any "
+                   "peer); default FORWARDED_ALLOW_IPS, else 127.0.0.1,::1")
     s.set_defaults(func=cmd_serve)
     m = sub.add_parser("migrate", help="create or update the database schema (Alembic)")
     m.add_argument("--sample", action="store_true",

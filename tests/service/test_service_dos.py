@@ -75,6 +75,31 @@ async def test_an_address_past_its_failures_gets_429_without_lookups(own_app, ke
         assert (await honest.get("/drifters")).status_code == 200
 
 
+async def test_a_key_that_authenticated_is_not_locked_out_by_failures_at_its_address(own_app, api_keys):
+    """One address, many clients (a NAT, a proxy whose forwarded addresses are not trusted): a
+    client whose key authenticated before keeps being served while another locks the address
+    out; failures with that key's id count for the key at the address they come from."""
+    app = own_app(max_auth_failures=5, auth_failure_window_s=60.0, unknown_key_cache_s=0.0)
+    shared, elsewhere = "192.0.2.20", "192.0.2.21"
+    operator = api_keys["operator"]
+    wrong_secret = operator[: -43] + "B" * 43  # the operator key's id, another secret
+    async with _client(app, shared, operator) as honest, _client(app, shared) as bad:
+        assert (await honest.get("/drifters")).status_code == 200  # its key authenticated here once
+        for k in range(5):
+            key = f"dlk_{k:012x}_" + "A" * 43
+            assert (await bad.get("/drifters", headers={"Authorization": f"Bearer {key}"})).status_code == 401
+        assert (await bad.get("/drifters", headers={"Authorization": f"Bearer {UNKNOWN}"})).status_code == 429
+        assert (await bad.get("/drifters")).status_code == 429  # no key at all: the address's count
+        assert (await honest.get("/drifters")).status_code == 200  # the known key: its own count
+        for _ in range(5):  # someone elsewhere with the key's id and a wrong secret
+            r = await bad.get("/drifters", headers={"Authorization": f"Bearer {wrong_secret}"})
+            assert r.status_code == 401, r.text
+        assert (await bad.get("/drifters", headers={"Authorization": f"Bearer {wrong_secret}"})).status_code == 429
+    async with _client(app, elsewhere, wrong_secret) as guesser, _client(app, elsewhere, operator) as owner:
+        assert (await guesser.get("/drifters")).status_code == 401  # elsewhere: counted there, afresh
+        assert (await owner.get("/drifters")).status_code == 200
+
+
 async def test_key_lookups_never_wait_for_the_sqlite_write_lock(own_app, database_url, api_keys):
     if not database_url.startswith("sqlite"):
         pytest.skip("SQLite's write lock")

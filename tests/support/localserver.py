@@ -13,7 +13,7 @@ import sys
 import tempfile
 import time
 import uuid
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,10 +167,11 @@ def _tree_rss(pid: int) -> int:
 @contextmanager
 def running_service(
     env: Mapping[str, str], *, workers: int = 1, cwd: Path | None = None,
-    timeout_s: float = 90.0,
+    timeout_s: float = 90.0, args: Sequence[str] = (),
 ) -> Iterator[LocalService]:
-    """``driftloc-service serve`` on 127.0.0.1 at a free port with environment ``env``; yields
-    it once ``/readyz`` answers 200, and stops it afterwards."""
+    """``driftloc-service serve`` on 127.0.0.1 at a free port with environment ``env`` (and
+    ``args``, more options of ``serve``); yields it once ``/readyz`` answers 200, and stops it
+    afterwards."""
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     log_dir = Path(tempfile.mkdtemp(prefix="driftloc-server-"))
@@ -178,7 +179,7 @@ def running_service(
     with stderr_path.open("wb") as err_file:  # a file, not a pipe nobody reads: it never fills up
         proc = subprocess.Popen(
             [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-             str(port), "--workers", str(workers), "--no-access-log", "--log-level", "warning"],
+             str(port), "--workers", str(workers), "--no-access-log", "--log-level", "warning", *args],
             env=dict(env), cwd=cwd, stdout=subprocess.DEVNULL, stderr=err_file,
         )
     try:
