@@ -6,7 +6,7 @@
 #   docker/zenoh/add-user.sh docker/zenoh/secrets drifter-7 --drifter     # per drifter: its user and rule
 #   export COMPOSE_PROJECT_NAME=driftloc      # the project (volumes driftloc_pgdata, ...), or -p driftloc
 #   docker compose -f docker/compose.yaml up -d --build
-#   curl http://127.0.0.1:8000/readyz
+#   curl http://127.0.0.1:8000/readyz          # through nginx (proxy), the only published HTTP port
 #   cp new-forecast.nc docker/forecasts/      # the watcher queues its rebuild within the hour
 #
 # Every driftloc service runs the same image with another `driftloc-service` command.
@@ -77,11 +77,29 @@ services:
         condition: service_healthy
 
   api:
+    # published through the proxy only; the image's HEALTHCHECK polls /healthz
     <<: *driftloc
     command: ["driftloc-service", "serve", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
+    environment:
+      <<: *driftloc-env
+      # uvicorn trusts X-Forwarded-For from the proxy's address only: the failure limiter then
+      # counts each client at its own address, not every client at the proxy's (docs/operations.md)
+      FORWARDED_ALLOW_IPS: 172.30.240.10
+
+  proxy:
+    # nginx in front of the API (docker/nginx.conf): TLS would terminate here; more API replicas
+    # with docker/compose.replicas.yaml. Its fixed address is the one the API trusts.
+    image: nginx:1.27
+    restart: unless-stopped
     ports:
       - "8000:8000"
-    # the image's HEALTHCHECK polls /healthz
+    volumes:
+      - ./nginx.conf:/etc/nginx/conf.d/default.conf:ro
+    depends_on:
+      - api
+    networks:
+      default:
+        ipv4_address: 172.30.240.10
 
   worker:
     # claims and runs rebuild jobs; scale out with `docker compose up -d --scale worker=3`
@@ -147,3 +165,11 @@ services:
 volumes:
   pgdata:
   models:
+
+networks:
+  default:
+    # a fixed subnet for the proxy's fixed address (FORWARDED_ALLOW_IPS of the api); change both
+    # if it clashes with a network of the host
+    ipam:
+      config:
+        - subnet: 172.30.240.0/24

@@ -1,7 +1,9 @@
-"""docker/compose.yaml passes ``docker-compose config`` (Debian's docker-compose 1.29, which
-needs no engine; ``.ci/run`` installs it), and that check does catch a fault (a file Compose 1.29
-refuses: the top-level ``name:`` it does not know), so a tool that accepts anything cannot pass.
-Skips, saying so, where the tool is not installed."""
+"""docker/compose.yaml, alone and with the replicas override docker/compose.replicas.yaml,
+passes ``docker-compose config`` (Debian's docker-compose 1.29, which needs no engine; ``.ci/run``
+installs it and fails without it), and that check does catch a fault (a file Compose 1.29
+refuses: the top-level ``name:`` it does not know, the ``!reset`` tag of Compose v2), so a tool
+that accepts anything cannot pass. Skips, saying so, where the tool is not installed, except in
+CI (``CI`` set), where it fails."""
 
 from __future__ import annotations
 
@@ -11,20 +13,28 @@ from pathlib import Path
 
 import pytest
 
-COMPOSE = Path(__file__).resolve().parents[2] / "docker" / "compose.yaml"
+from tests.support.tools import required
+
+DOCKER = Path(__file__).resolve().parents[2] / "docker"
+COMPOSE = DOCKER / "compose.yaml"
+REPLICAS = DOCKER / "compose.replicas.yaml"
 
 
-def _config(path: Path) -> subprocess.CompletedProcess[str]:
-    tool = shutil.which("docker-compose")
-    if tool is None:
-        pytest.skip("docker-compose not installed (apt-get install docker-compose; .ci/run does)")
+def _config(*paths: Path) -> subprocess.CompletedProcess[str]:
+    tool = required(shutil.which("docker-compose"), "docker-compose", "docker-compose")
+    files = [arg for path in paths for arg in ("-f", str(path))]
     return subprocess.run(
-        [tool, "-f", str(path), "config", "-q"], capture_output=True, text=True, timeout=120, cwd=path.parent
+        [tool, *files, "config", "-q"], capture_output=True, text=True, timeout=120, cwd=paths[0].parent
     )
 
 
 def test_docker_compose_accepts_the_compose_file():
     done = _config(COMPOSE)
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_docker_compose_accepts_the_replicas_override():
+    done = _config(COMPOSE, REPLICAS)
     assert done.returncode == 0, done.stdout + done.stderr
 
 
@@ -36,3 +46,15 @@ def test_docker_compose_config_refuses_a_top_level_name(tmp_path: Path):
     done = _config(broken)
     assert done.returncode != 0
     assert "name" in done.stderr, done.stderr
+
+
+def test_docker_compose_config_refuses_compose_v2_reset(tmp_path: Path):
+    """The fault the replicas override had: ``!reset`` (Compose v2 only) clearing a value."""
+    base = tmp_path / "docker" / "compose.yaml"
+    base.parent.mkdir()
+    base.write_text(COMPOSE.read_text())
+    override = base.parent / "compose.replicas.yaml"
+    override.write_text(REPLICAS.read_text() + "    ports: !reset []\n")
+    done = _config(base, override)
+    assert done.returncode != 0
+    assert "!reset" in done.stderr, done.stderr

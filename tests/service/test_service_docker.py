@@ -5,6 +5,7 @@ image's healthcheck asks a real endpoint; list settings (endpoints, depths) read
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import re
 import shlex
@@ -26,13 +27,6 @@ NGINX = ROOT / "docker" / "nginx.conf"
 DOCKERFILE = ROOT / "docker" / "Dockerfile"
 
 
-class ComposeLoader(yaml.SafeLoader):
-    """YAML with compose's ``!reset`` tag (an override clearing a value of the base file)."""
-
-
-ComposeLoader.add_constructor("!reset", lambda loader, node: {"!reset": loader.construct_sequence(node)})
-
-
 @pytest.fixture(scope="module")
 def compose() -> dict[str, Any]:
     return yaml.safe_load(COMPOSE.read_text())
@@ -40,7 +34,7 @@ def compose() -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def replicas() -> dict[str, Any]:
-    return yaml.load(REPLICAS.read_text(), Loader=ComposeLoader)
+    return yaml.safe_load(REPLICAS.read_text())
 
 
 def dockerfile_instructions() -> list[tuple[str, str]]:
@@ -206,16 +200,27 @@ def test_list_settings_read_commas_or_json(monkeypatch, value, expected):
     assert settings.zenoh_connect == expected and settings.rebuild_depths == [10.0, 50.0]
 
 
-def test_the_replicas_override_puts_several_api_replicas_behind_the_proxy_only(compose, replicas):
-    api, proxy = replicas["services"]["api"], replicas["services"]["proxy"]
-    assert api["ports"] == {"!reset": []}  # the replicas publish nothing (they would clash on 8000)
-    assert api["deploy"]["replicas"] >= 2
-    assert set(replicas["services"]) <= set(compose["services"]) | {"proxy"}
-    assert proxy["image"].startswith("nginx:")
-    assert compose["services"]["api"]["ports"] == ["8000:8000"] and proxy["ports"] == ["8000:8000"]
+def test_the_api_is_published_through_the_proxy_it_trusts_only(compose):
+    """nginx is the one HTTP door, at a fixed address in a fixed subnet, and that address is the
+    only one whose X-Forwarded-For uvicorn trusts (``FORWARDED_ALLOW_IPS``): the failure limiter
+    counts each client at its own address (test_service_proxy.py runs this through nginx)."""
+    services = compose["services"]
+    api, proxy = services["api"], services["proxy"]
+    assert "ports" not in api  # replicas would clash on a published port; the proxy has it
+    assert proxy["image"].startswith("nginx:") and proxy["ports"] == ["8000:8000"]
     (mount,) = proxy["volumes"]
     source, target, _ = mount.split(":")
-    assert (REPLICAS.parent / source).resolve() == NGINX and target.startswith("/etc/nginx/conf.d/")
+    assert (COMPOSE.parent / source).resolve() == NGINX and target.startswith("/etc/nginx/conf.d/")
+    address = proxy["networks"]["default"]["ipv4_address"]
+    (subnet,) = [c["subnet"] for c in compose["networks"]["default"]["ipam"]["config"]]
+    assert ipaddress.ip_address(address) in ipaddress.ip_network(subnet)
+    assert api["environment"]["FORWARDED_ALLOW_IPS"] == address
+    assert api["environment"]["DRIFTLOC_DATABASE_URL"] == compose["x-driftloc"]["environment"]["DRIFTLOC_DATABASE_URL"]
+
+
+def test_the_replicas_override_only_runs_more_api_replicas(compose, replicas):
+    assert replicas["services"] == {"api": {"deploy": {"replicas": 3}}}
+    assert "api" in compose["services"]["proxy"]["depends_on"]
 
 
 def test_nginx_spreads_requests_over_the_api_service_at_the_port_it_serves(compose):
