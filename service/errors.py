@@ -186,6 +186,12 @@ class TooManyFailures(ServiceError):
     status, slug, title = 429, "too-many-failures", "Too many failed authentications"
 
 
+class TooManyUploads(ServiceError):
+    """A drifter key past its upload rate (``Retry-After``); the upload is kept as a rejected log."""
+
+    status, slug, title = 429, "too-many-uploads", "Too many uploads"
+
+
 class NotAcceptable(ServiceError):
     status, slug, title = 406, "not-acceptable", "No acceptable representation"
 

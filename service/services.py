@@ -17,7 +17,7 @@ from anyio import CapacityLimiter
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.access import Principal
+from service.access import UPLOAD_ROLES, Principal, authorize
 from service.errors import LogInProgress
 from service.ingest.pipeline import (
     IngestOptions,
@@ -26,6 +26,7 @@ from service.ingest.pipeline import (
     reprocess_failed,
     reprocess_rejected,
 )
+from service.ingest.rate import UploadRate, keep_refused, over_rate
 from service.settings import Settings
 from service.storage.engine import make_engine, make_read_sessionmaker, make_sessionmaker, pinned_session
 from service.storage.keys import KeyStore
@@ -81,6 +82,8 @@ class Services:
     keys: KeyStore
     #: the HTTP uploads in progress, for their byte-identical duplicates (:meth:`upload_async`)
     twins: _Twins = field(default_factory=_Twins)
+    #: the upload rate of each drifter key (``None``: unbounded)
+    upload_rate: UploadRate | None = None
 
     def upload(
         self,
@@ -98,6 +101,9 @@ class Services:
         a worker thread."""
         if principal is None and api_key:
             principal = self.keys.authenticate(api_key)  # cached; a read, not in the upload's transactions
+            authorize(principal, UPLOAD_ROLES, drifter_id=drifter_id)
+            if (refusal := over_rate(self.upload_rate, principal)) is not None:
+                raise keep_refused(self.sessions, drifter_id, raw, refusal)
         with pinned_session(self.sessions) as session:
             return ingest_upload(
                 session, self.registry, drifter_id, raw, max_steps=self.settings.max_log_steps,
@@ -110,7 +116,10 @@ class Services:
         connection and no write lock: a byte-identical copy of an upload this process is
         handling gets the twin's answer once it is stored (:class:`_Twins`); any other
         duplicate (other bytes, or its twin in another process) tries in a thread, each try
-        answering at once, and waits asynchronously between tries, up to ``inflight_wait_s``."""
+        answering at once, and waits asynchronously between tries, up to ``inflight_wait_s``.
+        First of all, an upload past its drifter key's rate is refused (:mod:`service.ingest.rate`)."""
+        if (refusal := over_rate(self.upload_rate, principal)) is not None:
+            raise await anyio.to_thread.run_sync(keep_refused, self.sessions, drifter_id, raw, refusal)
         key = (drifter_id, hashlib.sha256(raw).digest())
         twin = self.twins.get(key)
         if twin is not None:
@@ -182,4 +191,5 @@ def make_services(settings: Settings) -> Services:
             strict_fixes=settings.strict_fixes,
         ),
         keys=KeyStore(readers, ttl_s=settings.api_key_cache_s, unknown_ttl_s=settings.unknown_key_cache_s),
+        upload_rate=UploadRate(settings.upload_burst, settings.upload_interval_s) if settings.upload_burst else None,
     )

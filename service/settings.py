@@ -86,6 +86,15 @@ class Settings(BaseSettings):
     auth_failure_window_s: float = Field(
         60.0, gt=0, description="the window (s) of max_auth_failures"
     )
+    upload_burst: int = Field(
+        24, ge=0, description="uploads a drifter key may send at once (its token bucket's size); past "
+        "them and its rate (upload_interval_s) an upload is answered 429 too-many-uploads and kept as a "
+        "rejected log; 0: no bound. Per process; admin keys are not bounded"
+    )
+    upload_interval_s: float = Field(
+        3600.0, gt=0, description="seconds in which a drifter key gains one more upload (a drifter "
+        "surfacing once a day uploads a log or a few; the default allows 24 a day and 24 at once)"
+    )
     bootstrap_admin_key: bool | None = Field(
         None,
         description="on the first start (no API key ever created), create one admin key and write "

@@ -44,6 +44,11 @@ _LOG_BODY: dict[str, Any] = {
                       "schema": {"type": "string", "enum": ["true"]}},
               }},
         **problem_responses(409, 413, 422, 503),
+        429: {**problem_responses(429)[429],
+              "description": "too-many-uploads: the drifter key is past its upload rate "
+              "(DRIFTLOC_UPLOAD_BURST, DRIFTLOC_UPLOAD_INTERVAL_S); the upload is kept as a rejected log",
+              "headers": {"Retry-After": {"description": "seconds until the key may upload again",
+                                          "schema": {"type": "integer"}}}},
     },
 )
 async def post_log(
@@ -55,7 +60,8 @@ async def post_log(
     whose valid window contains ``start_time``. Without one the answer is 422 naming what is
     missing (``missing``: region, depth, date) and the log is stored as ``unmatched``. Posting
     the same ``log_id`` again with the same content returns the stored result; other content
-    under the same ``log_id`` is 409. Needs the drifter's own key, or an admin key.
+    under the same ``log_id`` is 409. Needs the drifter's own key, or an admin key; a drifter
+    key past its upload rate gets 429 with ``Retry-After`` (the upload kept as a rejected log).
     """
     raw = await request.body()
     return created(await services.upload_async(drifter_id, raw, principal=principal))
