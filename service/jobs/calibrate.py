@@ -34,10 +34,11 @@ from pydantic import BaseModel, Field, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from driftloc.build import default_name
 from driftloc.log import CompassLog
-from driftloc.model import ModelMeta, load_model, save_model, sha256_file
+from driftloc.model import META_FILE, ModelMeta, load_model, save_model, sha256_file
 from service.jobs.queue import enqueue
-from service.jobs.rebuild import activate, artifact_dir
+from service.jobs.rebuild import activate
 from service.jobs.schemas import CalibrateRequest
 from service.jobs.worker import JobContext, JobFailed
 from service.services import Services
@@ -146,6 +147,12 @@ def source_files(meta: ModelMeta, forecast_dir: Path, roms: Sequence[str] | None
     return names
 
 
+def job_artifact_dir(model_dir: Path, roms: str, depth: float, job_id: int) -> Path:
+    """The directory of the version calibration job ``job_id`` makes (one per job: an attempt
+    after an earlier one saved it registers that version again instead of another)."""
+    return model_dir / default_name(roms, depth) / f"calibrate-job-{job_id}"
+
+
 # ------------------------------------------------------------------------------------- the result
 
 
@@ -206,16 +213,23 @@ class CalibrateJob:
         ctx.report(0.05, {"logs": {"used": len(logs), "skipped": skipped}})
         model = load_model(path, expected_checksum=checksum)
         roms = source_files(model.meta, services.settings.forecast_dir, payload.roms)
-        try:
-            done = calibrate_model(model, roms[0] if len(roms) == 1 else roms, logs, **payload.options())
-        except ValueError as exc:  # the logs, the grid or the model: calibrating again would fail again
-            raise JobFailed(str(exc)) from exc
-        ctx.report(0.9, {"logs": {"used": len(logs), "skipped": skipped}})
-        out = artifact_dir(services.registry.model_dir, roms[-1], model.meta.depth)
-        saved = save_model(done.model, out)
-        with services.sessions() as session:
-            new, superseded = activate(session, services.registry, str(saved.path))
-        fit = done.record
+        out = job_artifact_dir(services.registry.model_dir, roms[-1], model.meta.depth, ctx.job_id)
+        if (out / META_FILE).is_file():  # an earlier attempt of this job saved its version: that one
+            log.info("job %d: attempt %d registers the version an earlier attempt saved, %s", ctx.job_id, ctx.attempt, out)
+            fit = dict(load_model(out).meta.calibration or {})
+        else:
+            try:
+                done = calibrate_model(model, roms[0] if len(roms) == 1 else roms, logs, **payload.options())
+            except ValueError as exc:  # the logs, the grid or the model: calibrating again would fail again
+                raise JobFailed(str(exc)) from exc
+            ctx.report(0.9, {"logs": {"used": len(logs), "skipped": skipped}})
+            save_model(done.model, out)  # atomic: the directory is there complete or not at all
+            fit = done.record
+        with services.sessions() as session:  # registering the same artifact again is a no-op
+            new, superseded = activate(session, services.registry, str(out))
+        # what an earlier attempt retired is retired already: its report keeps the list
+        superseded = superseded or list((ctx.previous_result or {}).get("superseded", []))
+        ctx.report(0.95, {"logs": {"used": len(logs), "skipped": skipped}, "model_id": new.id, "superseded": superseded})
         log.info(
             "job %d: model %s calibrated on %d logs into %s (r %s -> %s, q %s -> %s)",
             ctx.job_id,
@@ -234,7 +248,8 @@ class CalibrateJob:
             artifact_path=new.artifact_path,
             superseded=superseded,
             logs=CalibrationLogs(
-                used=len(logs), fitted=len(fit["fitted_logs"]), held_back=len(fit["held_back_logs"]), skipped=skipped
+                used=len(fit["fitted_logs"]) + len(fit["held_back_logs"]), fitted=len(fit["fitted_logs"]),
+                held_back=len(fit["held_back_logs"]), skipped=skipped,
             ),
             r={"before": fit["before"]["r"], "after": fit["r"]},
             q={"before": fit["before"]["q"], "after": fit["q"]},

@@ -23,6 +23,7 @@ from service.api.app import create_app
 from service.cli.main import main
 from service.jobs import calibrate
 from service.jobs.queue import get_job
+from service.jobs.queue import QueueOptions
 from service.jobs.worker import Worker
 from service.storage.keys import create_key
 from service.storage.tables import ModelRecord, ModelStatus
@@ -127,6 +128,41 @@ async def test_a_calibration_job_registers_the_fit_and_reports_the_held_back_gai
     # /jobs lists it by kind
     listed = (await client.get("/jobs", params={"kind": "calibrate"})).json()["items"]
     assert [j["id"] for j in listed] == [job["id"]]
+
+
+async def test_a_calibration_retried_after_it_registered_registers_no_other_version(
+    fresh_services, sample_record, http, monkeypatch
+):
+    """The worker dies after the job registered its version (here: the first attempt raises
+    once its version is active): the retry of the same job answers with that same version, and
+    does not calibrate again."""
+    client, _ = http
+    await _upload(client, fleet_logs(load_model(sample_record.artifact_path), 6, seed=3))
+    job = (await client.post(f"/models/{sample_record.id}/calibrate", json=GRID)).json()
+    handler = calibrate.CalibrateJob(fresh_services)
+
+    def dies_after_registering(ctx):
+        handler(ctx)
+        raise RuntimeError("the worker died after registering")
+
+    options = QueueOptions(retry_delay_s=0.0)
+    assert Worker(fresh_services.sessions, {calibrate.KIND: dies_after_registering}, options=options).run_one() == job["id"]
+    with fresh_services.sessions() as s:
+        first = [m.id for m in fresh_services.registry.active(s) if m.id != sample_record.id]
+        assert len(first) == 1 and get_job(s, job["id"]).state == "queued"  # to be retried
+
+    def no_second_fit(*args, **kwargs):
+        raise AssertionError("the retry calibrated again")
+
+    monkeypatch.setattr("driftloc.evaluation.calibrate_cli.calibrate_model", no_second_fit)
+    assert Worker(fresh_services.sessions, {calibrate.KIND: handler}, options=options).drain() == 1
+    done = (await client.get(job["url"])).json()
+    assert done["state"] == "done" and done["attempts"] == 2, done
+    assert done["result"]["model_id"] == first[0]  # the same job, the same version
+    assert done["result"]["superseded"] == [sample_record.id]
+    assert done["result"]["logs"]["used"] == 6
+    with fresh_services.sessions() as s:
+        assert len(fresh_services.registry.list_page(s, limit=100, cursor=None)[0]) == 2  # the sample and one fit
 
 
 async def test_calibration_refusals_are_problem_details_or_a_failed_job(fresh_services, sample_record, http):
