@@ -35,6 +35,9 @@ PUBLIC = frozenset({"public"})
 READ = frozenset({"operator", "admin"})
 ADMIN = frozenset({"admin"})
 UPLOAD = frozenset({"drifter", "admin"})
+#: one rule for every reprocessing (a rejected upload, a failed log): operators and admins. It
+#: runs the pipeline again on what a drifter sent; the caller adds no content of its own
+REPROCESS = frozenset({"operator", "admin"})
 
 #: (method, path template) -> (who may call it, the status an allowed call gets here)
 TABLE: dict[tuple[str, str], tuple[frozenset[str], int]] = {
@@ -54,9 +57,9 @@ TABLE: dict[tuple[str, str], tuple[frozenset[str], int]] = {
     ("POST", "/models/{model_id}/calibrate"): (ADMIN, 422),  # allowed, but a holdout out of range
     ("GET", "/rejected-logs"): (READ, 200),
     ("GET", "/rejected-logs/{rejected_id}"): (READ, 200),
-    ("POST", "/rejected-logs/{rejected_id}/reprocess"): (ADMIN, 422),  # allowed, still refused
+    ("POST", "/rejected-logs/{rejected_id}/reprocess"): (REPROCESS, 422),  # allowed, still refused
     ("GET", "/failed-logs"): (READ, 200),
-    ("POST", "/drifters/{drifter_id}/logs/{log_id}/reprocess"): (READ, 409),  # allowed; the log is done, not failed
+    ("POST", "/drifters/{drifter_id}/logs/{log_id}/reprocess"): (REPROCESS, 409),  # allowed; the log is done, not failed
     ("GET", "/jobs"): (READ, 200),
     ("GET", "/jobs/{job_id}"): (READ, 200),
     ("GET", "/forwarding"): (READ, 200),
@@ -70,6 +73,16 @@ TABLE: dict[tuple[str, str], tuple[frozenset[str], int]] = {
     ("GET", "/static/{path}"): (PUBLIC, 200),
     ("GET", "/docs/assets/{path}"): (PUBLIC, 200),
 }
+
+def test_every_reprocessing_follows_one_rule():
+    """Each reprocess route of the app (by its path) is for exactly the :data:`REPROCESS` roles."""
+    app = create_app(Settings(database_url="sqlite://", _env_file=None))
+    try:
+        found = {p.path: {r.value for r in p.roles or ()} for p in route_policies(app) if p.path.endswith("/reprocess")}
+    finally:
+        app.state.services.engine.dispose()
+    assert len(found) == 2 and all(roles == REPROCESS for roles in found.values()), found
+
 
 CALLERS = ["none", "malformed", "unknown", "revoked", "drifter", "other-drifter", "operator", "admin"]
 UNAUTHENTICATED = {"none", "malformed", "unknown", "revoked"}

@@ -43,7 +43,7 @@ async def test_a_log_ahead_of_the_clock_is_kept_listed_and_reprocessed_after_the
     assert detail["raw"] == body.decode()
     # the drifter itself may not read the operators' list, nor reprocess
     assert (await client.get("/rejected-logs", headers=auth("drifter", drifter_id))).status_code == 403
-    assert (await client.post(f"{url}/reprocess", headers=auth("operator"))).status_code == 403
+    assert (await client.post(f"{url}/reprocess", headers=auth("drifter", drifter_id))).status_code == 403
 
     # the log is no stored log yet; reprocessing with the same settings refuses it again
     assert (await client.get(f"/drifters/{drifter_id}/logs/{ahead['log_id']}")).status_code == 404

@@ -1,7 +1,7 @@
 """A drifter key cannot flood localization: past its token bucket (``DRIFTLOC_UPLOAD_BURST``
 uploads at once, one more every ``DRIFTLOC_UPLOAD_INTERVAL_S``) an upload, over HTTP or zenoh's
 path through :meth:`Services.upload`, is answered 429 ``too-many-uploads`` with ``Retry-After``
-before it is parsed or localized, and kept as a rejected log that an admin can reprocess; other
+before it is parsed or localized, and kept as a rejected log that an operator can reprocess; other
 keys of the fleet keep their own buckets, and admin keys are not bounded."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """``/rejected-logs``: uploads refused for their content, kept verbatim with their problem, for
-operators to read and for admins to reprocess after a fix."""
+operators to read and to reprocess after a fix."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def get_rejected(rejected_id: RejectedIdPath, session: ReadSessionDep) -> Reject
 
 @router.post(
     "/rejected-logs/{rejected_id}/reprocess", status_code=201, response_model=LogOut,
-    dependencies=[Depends(require("admin"))],
+    dependencies=[Depends(require("operator", "admin"))],  # as every reprocessing (docs/operations.md)
     responses={201: {"description": "stored as a log and localized; its URL in Location"},
                **problem_responses(404, 409, 422, 503)},
 )
