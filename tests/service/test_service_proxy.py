@@ -14,12 +14,12 @@ from collections.abc import Callable, Iterator
 import httpx
 import pytest
 
+from service.services import make_services
+from service.settings import Settings
 from service.storage.engine import make_engine
 from service.storage.keys import create_key
 from service.storage.migrate import upgrade
 from service.storage.sample import register_sample
-from service.services import make_services
-from service.settings import Settings
 from tests.support.localserver import running_service
 from tests.support.nginx import nginx_binary, running_nginx
 from tests.support.tools import required
