@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import secrets
 import time
 from collections import Counter
@@ -36,11 +37,15 @@ KINDS = ("unknown_key", "oversized", "malformed", "duplicate")
 
 
 def run(
-    base: str, key: str, doc: dict[str, Any], max_body: int, seconds: float, kinds: tuple[str, ...] = KINDS
+    base: str, key: str, doc: dict[str, Any], max_body: int, seconds: float, kinds: tuple[str, ...] = KINDS,
+    niceness: int = 19,
 ) -> dict[str, Any]:
     """:func:`misbehave` in an event loop of its own: what a process of its own runs, so that the
     misbehaving client's own work (2 MB bodies to send, storms to gather) does not delay the
-    honest clients' event loop and count as the service's latency."""
+    honest clients' event loop and count as the service's latency. The process runs at CPU
+    priority ``niceness`` (19, the lowest, by default): on a shared machine the figures are then
+    the server's cost of refusing it, not the cores the client's own work takes."""
+    os.setpriority(os.PRIO_PROCESS, 0, niceness)
     cpu0 = time.process_time()
     result = asyncio.run(misbehave(base, key, doc, max_body, seconds, kinds))
     # the machine's CPU the misbehaving client took itself (on one host it is taken from the service)

@@ -2,7 +2,7 @@
 
 Usage: ``python bench/service_load.py [--quick] [--uploads N] [--clients C] [--workers W]
 [--db sqlite,postgresql] [--pg-url URL] [--soak [--duration S] [--sample-every S]
-[--misbehave [--misbehave-only KINDS]]]``
+[--misbehave [--misbehave-only KINDS] [--misbehave-nice N]]]``
 
 The figure it leads with is the server's CPU time per upload: the CPU milliseconds (user +
 system, read from /proc before and after the run) that all processes of ``driftloc-service
@@ -34,9 +34,14 @@ worker). Every answer other than 201 counts as an error.
   KINDS`` runs some of them); goal: the honest uploads' p99 under 250 ms with 0 errors and 0 lost
   logs (every honest upload stored). Just before it the same honest load runs alone for as long
   (``alone``), so that the ratios ``honest_p50_vs_alone`` and ``honest_p99_vs_alone`` compare two
-  phases of one run on the same machine. The misbehaving client shares the machine: its own CPU
-  time is ``misbehaving.cpu_s``; ``bench/request_cost.py`` gives what each kind of its requests
-  costs the server.
+  phases of one run on the same machine; goal (issue 25): ``honest_p99_vs_alone`` at most 1.5,
+  0 errors, 0 lost logs. The misbehaving client shares the machine, so it runs at the lowest CPU
+  priority (``--misbehave-nice``, 19): its own CPU time is ``misbehaving.cpu_s``, and what it
+  costs the server is ``server_cpu_ms_per_misbehaving_request`` and
+  ``server_cpu_ms_per_refused_request`` (the server's CPU beside it less its honest uploads at the
+  CPU per upload measured alone; refused: 401, 403, 413, 422, 429 or closed). The per-key upload
+  rate is off here (``DRIFTLOC_UPLOAD_BURST=0``): 50 keys carry a fleet's uploads compressed into
+  minutes. ``bench/request_cost.py`` gives what each kind of request costs the server.
 
 Prints one line per database, then as its LAST line one JSON object::
 
@@ -52,7 +57,10 @@ Prints one line per database, then as its LAST line one JSON object::
                    "kinds", "cpu_s"), "honest_p99_ms", "honest_errors", "honest_uploads",
                    "honest_stored", "honest_done", "lost_logs", "honest_p99_target_ms",
                    "honest_within_target", "alone" {"uploads_per_s", "p50_ms", "p99_ms", "errors",
-                   "uploads", "seconds"}, "honest_p50_vs_alone", "honest_p99_vs_alone"]},
+                   "uploads", "seconds", "server_cpu_s"}, "honest_p50_vs_alone", "honest_p99_vs_alone",
+                   "misbehaving_refused", "server_cpu_s_beside", "server_cpu_ms_per_honest_upload_alone",
+                   "server_cpu_ms_per_misbehaving_request", "server_cpu_ms_per_refused_request",
+                   "honest_p99_vs_alone_target", "honest_p99_vs_alone_within_target"]},
      "postgresql": {...}}
 
 ``connections_per_worker``: the client connections each server worker held, sampled every
@@ -114,6 +122,8 @@ STEPS = 100
 SERVER_CPU_MS_TARGET = 6.0
 #: the goal for the honest uploads' p99 (ms) in a soak beside the misbehaving client (issue 17)
 HONEST_P99_TARGET_MS = 250.0
+#: the goal for the honest p99 beside the misbehaving client against the same load alone (issue 25)
+HONEST_P99_VS_ALONE_TARGET = 1.5
 #: the server's body limit in the benchmark (the service's default)
 MAX_BODY_BYTES = 2_000_000
 #: ``serve`` workers per database unless ``--workers`` says: SQLite is served by one process
@@ -324,7 +334,7 @@ async def soak(
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
             rogue_run = asyncio.get_running_loop().run_in_executor(
                 pool, misbehaving.run, service.base_url, keys[ROGUE_DRIFTER], docs[0], MAX_BODY_BYTES,
-                args.duration, kinds,
+                args.duration, kinds, args.misbehave_nice,
             )
             result, rogue = await asyncio.gather(honest, rogue_run)
         rogue["kinds"] = list(kinds)
@@ -404,6 +414,8 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
             "DRIFTLOC_MODEL_DIR": str(model_dir.parent),
             "DRIFTLOC_BOOTSTRAP_SAMPLE": "false",
             "DRIFTLOC_BOOTSTRAP_ADMIN_KEY": "false",
+            # 50 keys stand for a fleet whose day is compressed into minutes: no per-key upload rate
+            "DRIFTLOC_UPLOAD_BURST": "0",
         }
         with running_service(env, workers=workers) as service:
             assert urlsplit(service.base_url).hostname == "127.0.0.1"  # loopback only
@@ -411,7 +423,9 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
             asyncio.run(load(service.base_url, uploads(docs[: args.clients]), keys, args.clients, 30.0))
             alone = None
             if args.soak and args.misbehave:  # the same honest load without the misbehaving client, first
+                alone_cpu0 = service.cpu_seconds()
                 alone = asyncio.run(load(service.base_url, uploads(docs, cycle=True), keys, args.clients, args.duration))
+                alone["server_cpu_s"] = round(service.cpu_seconds() - alone_cpu0, 2)
             server0, client0, db0 = service.cpu_seconds(), time.process_time(), backend_cpu_seconds(url)
             with ConnectionSampler(service) as connections:
                 if args.soak:
@@ -429,6 +443,7 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
         result["database_cpu_ms_per_upload"] = round(1000 * (db1 - db0) / done, 1)
     if alone is not None:  # ratios of one run: the machine's other load cancels out (mostly)
         result["alone"] = alone
+        result.update(refusal_cost(server_cpu, result, alone))
         for key in ("p50_ms", "p99_ms"):
             if result[key] and alone[key]:
                 result[f"honest_{key.removesuffix('_ms')}_vs_alone"] = round(result[key] / alone[key], 2)
@@ -440,6 +455,34 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
         server_cpu_within_target=server_ms <= SERVER_CPU_MS_TARGET and result["errors"] == 0,
     )
     return result
+
+
+#: misbehaving answers that are refusals (the storms' copies are answered 201: uploads)
+REFUSED = ("401", "403", "413", "422", "429", "closed")
+
+
+def refusal_cost(server_cpu_s: float, beside: dict[str, Any], alone: dict[str, Any]) -> dict[str, Any]:
+    """The server CPU the misbehaving client's requests cost: the server's CPU beside it less what
+    its honest uploads cost at the rate measured alone (server CPU s per honest upload), per
+    request of the client and per refused one, in ms; and the p99 goal of the issue (beside at most
+    :data:`HONEST_P99_VS_ALONE_TARGET` x alone, 0 errors, 0 lost logs)."""
+    rogue = beside["misbehaving"]
+    refused = sum(n for kind in misbehaving.KINDS for status, n in rogue.get(kind, {}).items() if status in REFUSED)
+    per_honest = alone["server_cpu_s"] / max(alone["uploads"], 1)
+    extra = max(server_cpu_s - per_honest * beside["uploads"], 0.0)
+    ratio = beside["p99_ms"] / alone["p99_ms"] if beside["p99_ms"] and alone["p99_ms"] else None
+    return {
+        "misbehaving_refused": refused,
+        "server_cpu_s_beside": round(server_cpu_s, 2),
+        "server_cpu_ms_per_honest_upload_alone": round(1000 * per_honest, 2),
+        "server_cpu_ms_per_misbehaving_request": round(1000 * extra / max(rogue["requests"], 1), 3),
+        "server_cpu_ms_per_refused_request": round(1000 * extra / max(refused, 1), 3),
+        "honest_p99_vs_alone_target": HONEST_P99_VS_ALONE_TARGET,
+        "honest_p99_vs_alone_within_target": bool(
+            ratio is not None and ratio <= HONEST_P99_VS_ALONE_TARGET
+            and beside["errors"] == 0 and beside.get("lost_logs") == 0
+        ),
+    }
 
 
 def describe(kind: str, r: dict[str, Any], args: argparse.Namespace) -> str:
@@ -468,7 +511,13 @@ def describe(kind: str, r: dict[str, Any], args: argparse.Namespace) -> str:
         line += (
             f"; the same honest load alone just before: {a['uploads']} uploads, p50 {a['p50_ms']} ms, p99 "
             f"{a['p99_ms']} ms, {a['errors']} errors (with/alone: p50 x{r.get('honest_p50_vs_alone')}, "
-            f"p99 x{r.get('honest_p99_vs_alone')})"
+            f"p99 x{r.get('honest_p99_vs_alone')}, goal <= x{r['honest_p99_vs_alone_target']:g}: "
+            f"{'met' if r['honest_p99_vs_alone_within_target'] else 'missed'}); the misbehaving client's "
+            f"{r['misbehaving']['requests']} requests ({r['misbehaving_refused']} refused; its own CPU "
+            f"{r['misbehaving']['cpu_s']} s at nice {args.misbehave_nice}) cost the server "
+            f"{r['server_cpu_ms_per_misbehaving_request']} ms each, {r['server_cpu_ms_per_refused_request']} ms per "
+            f"refused one (server CPU beside it less its honest uploads at "
+            f"{r['server_cpu_ms_per_honest_upload_alone']} ms each)"
         )
     if args.soak:
         line += (
@@ -505,6 +554,11 @@ def main() -> None:
         "--misbehave-only", type=lambda v: [k.strip() for k in v.split(",") if k.strip()],
         default=list(misbehaving.KINDS),
         help=f"soak --misbehave: only these misbehaviours, comma separated ({','.join(misbehaving.KINDS)}; default all)",
+    )
+    p.add_argument(
+        "--misbehave-nice", type=int, default=19,
+        help="soak --misbehave: the misbehaving client's CPU priority (19: the lowest, so that on a shared "
+        "machine the figure is the server's cost of refusing it)",
     )
     args = p.parse_args()
     if unknown := set(args.misbehave_only) - set(misbehaving.KINDS):
