@@ -58,7 +58,7 @@ Prints one line per database, then as its LAST line one JSON object::
                    "honest_stored", "honest_done", "lost_logs", "honest_p99_target_ms",
                    "honest_within_target", "alone" {"uploads_per_s", "p50_ms", "p99_ms", "errors",
                    "uploads", "seconds", "server_cpu_s"}, "honest_p50_vs_alone", "honest_p99_vs_alone",
-                   "misbehaving_refused", "server_cpu_s_beside", "server_cpu_ms_per_honest_upload_alone",
+                   "misbehaving_refused", "misbehaving_storm_logs", "server_cpu_s_beside", "server_cpu_ms_per_honest_upload_alone",
                    "server_cpu_ms_per_misbehaving_request", "server_cpu_ms_per_refused_request",
                    "honest_p99_vs_alone_target", "honest_p99_vs_alone_within_target"]},
      "postgresql": {...}}
@@ -417,7 +417,7 @@ def run_one(kind: str, args: argparse.Namespace, model_dir: Path, docs: list[dic
             # 50 keys stand for a fleet whose day is compressed into minutes: no per-key upload rate
             "DRIFTLOC_UPLOAD_BURST": "0",
         }
-        with running_service(env, workers=workers) as service:
+        with running_service(env, workers=workers, timeout_s=300.0) as service:
             assert urlsplit(service.base_url).hostname == "127.0.0.1"  # loopback only
             # not counted: connection set-up and each worker's first requests
             asyncio.run(load(service.base_url, uploads(docs[: args.clients]), keys, args.clients, 30.0))
@@ -464,19 +464,23 @@ REFUSED = ("401", "403", "413", "422", "429", "closed")
 def refusal_cost(server_cpu_s: float, beside: dict[str, Any], alone: dict[str, Any]) -> dict[str, Any]:
     """The server CPU the misbehaving client's requests cost: the server's CPU beside it less what
     its honest uploads cost at the rate measured alone (server CPU s per honest upload), per
-    request of the client and per refused one, in ms; and the p99 goal of the issue (beside at most
+    request of the client; per refused one, also less its storms' new logs (each localized once,
+    counted at an honest upload's cost), in ms; and the p99 goal of the issue (beside at most
     :data:`HONEST_P99_VS_ALONE_TARGET` x alone, 0 errors, 0 lost logs)."""
     rogue = beside["misbehaving"]
     refused = sum(n for kind in misbehaving.KINDS for status, n in rogue.get(kind, {}).items() if status in REFUSED)
+    storms = rogue.get("duplicate", {}).get("201", 0) / misbehaving.STORM
     per_honest = alone["server_cpu_s"] / max(alone["uploads"], 1)
     extra = max(server_cpu_s - per_honest * beside["uploads"], 0.0)
+    refusing = max(extra - per_honest * storms, 0.0)
     ratio = beside["p99_ms"] / alone["p99_ms"] if beside["p99_ms"] and alone["p99_ms"] else None
     return {
         "misbehaving_refused": refused,
         "server_cpu_s_beside": round(server_cpu_s, 2),
         "server_cpu_ms_per_honest_upload_alone": round(1000 * per_honest, 2),
         "server_cpu_ms_per_misbehaving_request": round(1000 * extra / max(rogue["requests"], 1), 3),
-        "server_cpu_ms_per_refused_request": round(1000 * extra / max(refused, 1), 3),
+        "server_cpu_ms_per_refused_request": round(1000 * refusing / max(refused, 1), 3),
+        "misbehaving_storm_logs": round(storms),
         "honest_p99_vs_alone_target": HONEST_P99_VS_ALONE_TARGET,
         "honest_p99_vs_alone_within_target": bool(
             ratio is not None and ratio <= HONEST_P99_VS_ALONE_TARGET
