@@ -64,16 +64,17 @@ async def test_a_drifter_key_past_its_rate_gets_429_before_any_work_and_the_log_
     assert _count(app, Log, drifter_id=drifter, log_id=logs[2].log_id) == 1  # nothing lost
 
 
-def test_the_zenoh_path_refuses_past_the_rate_and_keeps_the_log(own_app, drifter_key, make_log):
-    """What the gateway calls: :meth:`Services.upload` with the key the upload carried."""
+async def test_the_zenoh_path_refuses_past_the_rate_and_keeps_the_log(own_app, drifter_key, make_log):
+    """What the gateway calls: :meth:`Services.upload_async` by the owner of the key the upload
+    carried (:meth:`Services.authenticate`)."""
     app = own_app(upload_burst=1, upload_interval_s=3600.0)
     services = app.state.services
     drifter = f"rate-z-{uuid.uuid4().hex[:8]}"
-    key = drifter_key(drifter)
+    principal = services.authenticate(drifter_key(drifter))
     first, second = (make_log(90 + i, steps=6, log_id=f"{drifter}-{i}").model_dump_json().encode() for i in range(2))
-    services.upload(drifter, first, api_key=key)
+    await services.upload_async(drifter, first, principal=principal)
     with pytest.raises(TooManyUploads) as refused:
-        services.upload(drifter, second, api_key=key)
+        await services.upload_async(drifter, second, principal=principal)
     assert refused.value.headers["Retry-After"] and refused.value.extensions["rejected_url"].startswith("/rejected-logs/")
     assert _count(app, RejectedLog, drifter_id=drifter) == 1 and _count(app, Log, drifter_id=drifter) == 1
 
