@@ -9,6 +9,7 @@ import threading
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 
+import anyio
 import zenoh
 from sqlalchemy import func, select
 
@@ -39,8 +40,6 @@ def test_a_router_restart_during_an_upload_loses_nothing_and_stores_it_once(app,
     services = app.state.services
     handling, restarted = threading.Event(), threading.Event()
     calls: list[str] = []
-    real_upload = services.upload
-
     class HeldServices:
         """The app's services, whose first upload waits until the router has been restarted
         (its answer then goes to a session the router no longer knows)."""
@@ -48,12 +47,12 @@ def test_a_router_restart_during_an_upload_loses_nothing_and_stores_it_once(app,
         def __getattr__(self, name):
             return getattr(services, name)
 
-        def upload(self, *args, **kwargs):
+        async def upload_async(self, *args, **kwargs):
             calls.append(args[0])
             if len(calls) == 1:
                 handling.set()
-                assert restarted.wait(WAIT_S), "the test did not restart the router"
-            return real_upload(*args, **kwargs)
+                assert await anyio.to_thread.run_sync(restarted.wait, WAIT_S), "the test did not restart the router"
+            return await services.upload_async(*args, **kwargs)
 
     gateway_session = ZenohOptions(mode="client", connect=[endpoint], scouting=False).open(WAIT_S)
     gateway = Gateway(HeldServices(), gateway_session, gateway_id=f"test-{uuid.uuid4().hex[:8]}", threads=2).start()
