@@ -27,6 +27,7 @@ from service.ingest.pipeline import (
     reprocess_failed,
     reprocess_rejected,
 )
+from service.ingest.rate import UploadRate, keep_refused, over_rate
 from service.prediction import PredictionCache
 from service.settings import Settings, warn_deprecated
 from service.storage.engine import make_engine, make_read_sessionmaker, make_sessionmaker, pinned_session
@@ -94,6 +95,8 @@ class Services:
     twins: _Twins = field(default_factory=_Twins)
     #: the prediction answers this process gave (:func:`service.prediction.predict_drifter`)
     predictions: PredictionCache = field(default_factory=PredictionCache)
+    #: the upload rate of each drifter key (``None``: unbounded)
+    upload_rate: UploadRate | None = None
 
     def authenticate(self, api_key: str | None) -> Principal:
         """The caller of an upload that carried ``api_key`` (zenoh: its attachment or envelope),
@@ -126,8 +129,11 @@ class Services:
         lock: a byte-identical copy of an upload this process is handling gets the twin's answer
         once it is stored (:class:`_Twins`); any other duplicate (other bytes, or its twin in
         another process) looks again after a pause (:meth:`_upload_waiting`). Either wait lasts
-        at most ``inflight_wait_s``."""
+        at most ``inflight_wait_s``. Before any of it, an upload past its drifter key's rate is
+        refused and kept as a rejected log (:mod:`service.ingest.rate`)."""
         authorize(principal, UPLOAD_ROLES, drifter_id=drifter_id)  # before a twin's answer is shared
+        if (refusal := over_rate(self.upload_rate, principal)) is not None:
+            raise await anyio.to_thread.run_sync(keep_refused, self.sessions, drifter_id, raw, refusal)
         key = (drifter_id, hashlib.sha256(raw).digest())
         twin = self.twins.get(key)
         if twin is not None:
@@ -199,4 +205,5 @@ def make_services(settings: Settings) -> Services:
             strict_fixes=settings.strict_fixes,
         ),
         keys=KeyStore(readers, ttl_s=settings.api_key_cache_s, unknown_ttl_s=settings.unknown_key_cache_s),
+        upload_rate=UploadRate(settings.upload_burst, settings.upload_interval_s) if settings.upload_burst else None,
     )
