@@ -17,6 +17,7 @@ from driftloc.analysis import analyze, metastable_regions
 from driftloc.analysis.metastable import MIN_CELLS
 from driftloc.cellmap import build_chain
 from driftloc.errors import DriftlocError
+from driftloc.members import Perturbation, perturbed_members
 from driftloc.model import Model, make_model, save_model
 from driftloc.roms import TimeLike, read_layer, time_mean
 from driftloc.roms.remote import base_name, resolve
@@ -48,6 +49,9 @@ def build_model(
     edges: str = "open",
     name: str | None = None,
     log: Log | None = None,
+    members: int = 1,
+    perturb: Perturbation | None = None,
+    member_seed: int = 0,
 ) -> Model:
     """Build, analyse and save the model of a ROMS file (or forecast series) at one depth.
 
@@ -74,6 +78,10 @@ def build_model(
             ``"closed"`` (snapped to the edge, as models built before open edges).
         name: model name (default :func:`default_name`).
         log: receives one progress line per stage.
+        members: K forecast-error members (the model's chain and K - 1 perturbed ones,
+            :func:`driftloc.members.perturbed_members`); 1: none.
+        perturb: the perturbation of the members (required with ``members > 1``).
+        member_seed: seed of the members' perturbations.
     """
     say = log or (lambda _msg: None)
     t0 = _time.perf_counter()
@@ -81,6 +89,10 @@ def build_model(
     def stage(msg: str) -> None:
         say(f"[{_time.perf_counter() - t0:6.1f} s] {msg}")
 
+    if members < 1:
+        raise DriftlocError(f"--members must be >= 1, got {members}")
+    if members > 1 and perturb is None:
+        raise DriftlocError("--members needs --perturb AMPLITUDE,LENGTH_KM (the forecast error of the members)")
     if time_mean_hours is not None and time_varying:
         raise DriftlocError("--time-mean freezes one averaged field; it cannot be combined with --time-varying")
     files = [os.fspath(roms)] if isinstance(roms, (str, os.PathLike)) else [os.fspath(p) for p in roms]
@@ -110,6 +122,30 @@ def build_model(
         validity_s=validity_s,
         progress=(lambda done, total: stage(f"transition matrix {done}/{total}")),
     )
+    ensemble = None
+    if members > 1:
+        assert perturb is not None
+        ensemble = perturbed_members(
+            layer,
+            members,
+            perturb,
+            seed=member_seed,
+            base=chain,
+            dt=dt,
+            r=r,
+            rule=rule,
+            boundary=boundary,
+            samples=samples,
+            littoral=littoral,
+            time_varying=time_varying,
+            integrator=integrator,
+            edges=edges,
+            validity_s=validity_s,
+        )
+        stage(
+            f"{members} members: the forecast and {members - 1} perturbed by {perturb.amplitude:g} m/s at "
+            f"{perturb.length_km:g} km"
+        )
     covers = chain.covers
     stage(
         f"{chain.n} water cells, {chain.P[0].nnz} transitions, {len(chain.P)} step(s) covering "
@@ -122,7 +158,9 @@ def build_model(
         if groups.exit_probability is None
         else f", {groups.leaving_summary()['cells_that_can_leave']} cells can leave"
     )
-    stage(f"{groups.n_attractors} attractors, {len(groups.transient_groups)} transient groups{leaving}; metastable regions")
+    stage(
+        f"{groups.n_attractors} attractors, {len(groups.transient_groups)} transient groups{leaving}; metastable regions"
+    )
     metastable = None
     if chain.n >= MIN_CELLS:
         metastable = metastable_regions(chain, attractor=groups.attractor)
@@ -144,6 +182,7 @@ def build_model(
         time_mean_window=(
             (layer.attrs["time_mean_start"], layer.attrs["time_mean_end"]) if time_mean_hours is not None else None
         ),
+        members=ensemble,
     )
     saved = save_model(model, out)
     stage(f"model written to {saved.path} (checksum {saved.checksum[:12] if saved.checksum else '?'})")

@@ -53,10 +53,15 @@ def cmd_build(args: argparse.Namespace) -> int:
         out=args.out,
         name=args.name,
         log=_eprint,
+        members=args.members,
+        perturb=args.perturb,
+        member_seed=args.member_seed,
     )
     out = {"path": str(model.path), "checksum": model.checksum, **model.groups.summary()}
     if model.metastable is not None:
         out["metastable"] = model.metastable.summary()
+    if model.members is not None:
+        out["members"] = model.members.summary()
     print(json.dumps(out, indent=None if args.json else 2))
     return 0
 
@@ -219,6 +224,20 @@ class _Parser(argparse.ArgumentParser):
         super().error(message)
 
 
+def _perturbation(text: str):  # noqa: ANN202 - driftloc.members.Perturbation, imported lazily
+    from driftloc.members import Perturbation
+
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError("two numbers")
+        return Perturbation(float(parts[0]), float(parts[1]))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(
+            f"--perturb wants AMPLITUDE_M_S,LENGTH_KM (e.g. 0.1,35), got {text!r}: {exc}"
+        ) from exc
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="driftloc", description="Localize underwater drifters from compass logs and ROMS currents."
@@ -294,6 +313,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="hours a frozen model's record (or time mean) stands for: the end of its valid window (default 24); "
         "a time-varying model covers exactly its steps",
     )
+    b.add_argument(
+        "--members",
+        type=int,
+        default=1,
+        metavar="K",
+        help="forecast-error members: the forecast's chain and K - 1 chains of perturbed currents (default 1: none)",
+    )
+    b.add_argument(
+        "--perturb",
+        type=_perturbation,
+        default=None,
+        metavar="AMP,LENGTH_KM",
+        help="the members' perturbation: rms speed in m/s and length scale in km of a smooth divergence-free "
+        "random current (e.g. 0.1,35); required with --members",
+    )
+    b.add_argument("--member-seed", type=int, default=0, help="seed of the members' perturbations (default 0)")
     b.add_argument("--name", default=None, help="model name (default: from the file name and depth)")
     b.add_argument("--out", required=True, help="output model directory")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON line")

@@ -9,6 +9,9 @@ Layout of a model directory (format version :data:`FORMAT_VERSION`)::
     metastable.npz per-cell metastable region, membership and exit probabilities (version 2)
     P_000.npz ...  one scipy.sparse CSR transition matrix per step (per record in models
                    written before forecast time, ``time_axis = "records"``)
+    member_01_P_000.npz ..., members.npz
+                   forecast-error members beyond the model's own chain, when built with
+                   members (:mod:`driftloc.members.store`; ``members`` in model.json)
 
 Version 2 added the metastable regions; version 1 models still load (``Model.metastable`` is then
 ``None``; ``driftloc analyze`` computes them on the fly).
@@ -43,6 +46,8 @@ from driftloc.cellmap import Chain
 from driftloc.cells import CellGrid
 from driftloc.errors import ModelError
 from driftloc.geo import LocalProjection
+from driftloc.members import Members
+from driftloc.members.store import load_members, save_members
 from driftloc.timeline import iso as _iso
 
 FORMAT_VERSION = 2
@@ -128,7 +133,8 @@ class ModelMeta:
 @dataclass(frozen=True, eq=False)
 class Model:
     """A loaded model: the chain, its analysis (classes and metastable regions) and metadata;
-    ``path`` and ``checksum`` once saved. ``metastable`` is ``None`` for version-1 artifacts."""
+    ``path`` and ``checksum`` once saved. ``metastable`` is ``None`` for version-1 artifacts;
+    ``members`` the forecast-error members (member 0 is ``chain``), ``None`` without."""
 
     chain: Chain
     groups: Groups
@@ -136,6 +142,7 @@ class Model:
     path: Path | None = None
     checksum: str | None = None
     metastable: Metastable | None = None
+    members: Members | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready description: metadata, the attractor / transient-group summary and, when
@@ -145,6 +152,8 @@ class Model:
         if self.metastable is not None:
             out["metastable"] = self.metastable.summary()
             out["metastable_info"] = self.metastable.info()
+        if self.members is not None:
+            out["members"] = self.members.summary()
         return out
 
 
@@ -163,13 +172,15 @@ def make_model(
     source_records: int | None = None,
     compass_q: float | None = None,
     calibration: dict[str, Any] | None = None,
+    members: Members | None = None,
 ) -> Model:
     """Analyse ``chain`` (classes unless ``groups`` is given, metastable regions unless
     ``metastable`` is given or the chain has fewer than 3 cells) and attach metadata.
 
     ``time_sampling`` and ``time_mean_window`` describe the records behind a frozen chain
     (see :class:`ModelMeta`); ``frozen_time`` is the chain's record time when it has one matrix.
-    ``compass_q`` and ``calibration`` record a ``driftloc calibrate`` fit.
+    ``compass_q`` and ``calibration`` record a ``driftloc calibrate`` fit. ``members``: the
+    forecast-error members (:mod:`driftloc.members`), member 0 being ``chain``.
 
     The valid window is the time the chain covers (:attr:`Chain.covers`): its steps for a
     time-varying chain, the record time plus the build's ``validity_s`` for a frozen one (the
@@ -222,7 +233,9 @@ def make_model(
         calibration=calibration,
         created=datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
     )
-    return Model(chain=chain, groups=groups, meta=meta, metastable=metastable)
+    if members is not None and members.chains[0] is not chain:
+        members = replace(members, chains=(chain, *members.chains[1:]))
+    return Model(chain=chain, groups=groups, meta=meta, metastable=metastable, members=members)
 
 
 def sha256_file(path: str | os.PathLike[str]) -> str:
@@ -300,6 +313,12 @@ def save_model(model: Model, out_dir: str | os.PathLike[str]) -> Model:
             name = f"P_{k:03d}.npz"
             sp.save_npz(tmp / name, sp.csr_matrix(P), compressed=True)
             files[name] = sha256_file(tmp / name)
+        members_doc = None
+        if model.members is not None:
+            if model.members.chains[0] is not model.chain:
+                raise ValueError("the model's members must have the model's chain as member 0")
+            names, members_doc = save_members(model.members, tmp)
+            files.update({name: sha256_file(tmp / name) for name in names})
         doc = {
             "format_version": FORMAT_VERSION,
             "meta": asdict(model.meta),
@@ -312,6 +331,8 @@ def save_model(model: Model, out_dir: str | os.PathLike[str]) -> Model:
         }
         if model.metastable is not None:
             doc["metastable"] = _metastable_doc(model.metastable)
+        if members_doc is not None:
+            doc["members"] = members_doc
         (tmp / META_FILE).write_text(json.dumps(doc, indent=2, sort_keys=True))
         checksum = sha256_file(tmp / META_FILE)
         if out.exists():
@@ -331,6 +352,7 @@ def save_model(model: Model, out_dir: str | os.PathLike[str]) -> Model:
         path=out,
         checksum=checksum,
         metastable=model.metastable,
+        members=model.members,
     )
 
 
@@ -370,8 +392,12 @@ def _plain_file_name(name: object) -> bool:
     """A file name of the model directory itself: no path separator, not absolute, not ``.`` or
     ``..`` (so ``model.json`` cannot make the loader read or checksum files elsewhere)."""
     return (
-        isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
-        and "\0" not in name and not os.path.isabs(name)
+        isinstance(name, str)
+        and name not in ("", ".", "..")
+        and "/" not in name
+        and "\\" not in name
+        and "\0" not in name
+        and not os.path.isabs(name)
     )
 
 
@@ -461,7 +487,19 @@ def load_model(path: str | os.PathLike[str], expected_checksum: str | None = Non
         exit_probability=ds["exit_probability"].values if "exit_probability" in ds else None,
         exit_time=ds["exit_time"].values if "exit_time" in ds else None,
     )
-    return Model(chain=chain, groups=groups, meta=meta, path=p.resolve(), checksum=checksum, metastable=metastable)
+    try:
+        members = load_members(p, doc["members"], chain) if isinstance(doc.get("members"), dict) else None
+    except Exception as exc:  # checksums matched, so this is an incompatible writer
+        raise ModelError(f"{p}: cannot read the model's members ({type(exc).__name__}: {exc})") from exc
+    return Model(
+        chain=chain,
+        groups=groups,
+        meta=meta,
+        path=p.resolve(),
+        checksum=checksum,
+        metastable=metastable,
+        members=members,
+    )
 
 
 #: Metastable fields stored in model.json (the per-cell arrays go to metastable.npz)

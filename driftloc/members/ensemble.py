@@ -145,16 +145,18 @@ def perturbed_members(
     *,
     seed: int = 0,
     control: bool = True,
+    base: Chain | None = None,
     **build: Any,
 ) -> Members:
     """``k`` members of one forecast: its own chain (with ``control``) plus chains of the
     forecast with a random perturbation each (:func:`~driftloc.members.perturb.perturbed_layer`,
     drawn from ``numpy.random.default_rng([seed, i])`` for member i), all built with the
     :func:`~driftloc.cellmap.build_chain` settings ``build``. ``k`` counts every member, the
-    control included (``k = 1 + 32``: the control and 32 perturbed)."""
+    control included (``k = 1 + 32``: the control and 32 perturbed). ``base``: the forecast's
+    chain when already built with these settings (it is the control)."""
     if k < 1:
         raise ValueError(f"members need k >= 1, got {k}")
-    first = build_chain(layer, **build)
+    first = build_chain(layer, **build) if base is None else base
     water = first.grid.id_map >= 0
     chains = [first] if control else []
     labels = ["control"] if control else []
@@ -228,10 +230,9 @@ def perturbed_members_of_chain(
 ) -> Members:
     """:func:`perturbed_members` of a frozen model's chain (:func:`layer_of_chain`), member 0 the
     chain itself."""
-    members = perturbed_members(
-        layer_of_chain(chain), k, perturbation, seed=seed, substep_s=substep_s, **chain_settings(chain)
+    return perturbed_members(
+        layer_of_chain(chain), k, perturbation, seed=seed, base=chain, substep_s=substep_s, **chain_settings(chain)
     )
-    return replace(members, chains=(chain, *members.chains[1:]))
 
 
 def lagged_layers(cycles: Sequence[Layer]) -> list[Layer]:
