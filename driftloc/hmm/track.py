@@ -89,6 +89,32 @@ class EndFix:
 
 
 @dataclass(frozen=True, eq=False)
+class MemberWeights:
+    """The posterior over a model's forecast-error members (:mod:`driftloc.members`).
+
+    Attributes:
+        weights: ``(K,)`` float64 posterior probability of each member given the log (for a
+            switching member: of the member at the last point).
+        labels: a name per member.
+        best: the most probable member, whose Viterbi path the track is.
+        switch: probability per step that the member was drawn afresh (``None``: persistent).
+    """
+
+    weights: NDArray[np.float64]
+    labels: tuple[str, ...]
+    best: int
+    switch: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "weights": [float(w) for w in self.weights],
+            "labels": list(self.labels),
+            "best": int(self.best),
+            "switch": self.switch,
+        }
+
+
+@dataclass(frozen=True, eq=False)
 class Track:
     """A localized drifter track of T + 1 points: the Viterbi path and its summaries.
 
@@ -117,6 +143,9 @@ class Track:
             the log's start time), ``None`` for a log in true north.
         validity: where the log lies against the time the model covers (its warning is also
             one of ``warnings``).
+        members: the posterior over the model's forecast-error members, when the track was
+            localized over them (:func:`driftloc.members.localize_members`: the path is the best
+            member's, the posterior summaries the mixture's).
     """
 
     log_id: str
@@ -135,6 +164,7 @@ class Track:
     end_fix: EndFix | None = None
     declination: Declination | None = None
     validity: Validity | None = None
+    members: MemberWeights | None = None
 
     @property
     def n_points(self) -> int:
@@ -171,6 +201,8 @@ class Track:
         }
         if cred.cells is not None:
             props["credible_region_cells"] = [[int(c) for c in r] for r in cred.cells]
+        if self.members is not None:
+            props["members"] = self.members.to_dict()
         return {"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords}, "properties": props}
 
 
