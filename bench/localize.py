@@ -36,6 +36,12 @@ calls of each case over 3 logs from random cells: ``localize`` (auto), ``fused``
 ``localize`` and ``forward_backward`` (``against``, ``fb_against``). The fused sweeps keep all
 T + 1 forward vectors: ~20 bytes per cell and step for ``localize``.
 
+With ``--members K`` the same logs are also localized over K forecast-error members
+(:func:`driftloc.members.localize.localize_members`: the sample chain and K - 1 chains of
+currents perturbed by 0.1 m/s at 35 km; ``--member-switch P`` for the switching member), with
+``--member-calls`` calls, and one call of each kind is traced for its peak of allocated memory
+(``tracemalloc``: numpy's arrays included).
+
 Each call is timed in wall-clock and in CPU time of the calling thread (the kernels run on it);
 the machine is shared, so the load average before and after is reported and CPU time is the
 steadier figure. ``threads``: the same calls spread over 1 and 2 threads of one process (the
@@ -46,7 +52,10 @@ default), ``localize_cpu_ms``, the other cases' medians, ``ratio_vs_checkpointed
 ``ratio_vs_viterbi`` (their median / ``localize_ms``; ``cpu_ratio_*`` the same in CPU time),
 ``ratio_vs_against`` with ``--against``, ``heading_ms``, ``heading_cpu_ms``,
 ``heading_magnetic_ms`` and ``cpu_ratio_heading`` (heading CPU / default CPU), ``threads``, and with ``--large`` a ``large`` object
-(``cells``, ``steps``, ``calls`` and ``<case>_ms`` / ``<case>_cpu_ms`` medians).
+(``cells``, ``steps``, ``calls`` and ``<case>_ms`` / ``<case>_cpu_ms`` medians), and with
+``--members`` a ``members`` object (``k``, ``switch``, ``calls``, ``members_ms``,
+``members_cpu_ms``, ``cpu_ratio_per_member``: the members' CPU over K times the default's,
+target <= 1; ``peak_mib`` and ``localize_peak_mib``: traced peaks of one call each).
 """
 
 from __future__ import annotations
@@ -60,6 +69,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tracemalloc
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from datetime import timedelta
@@ -101,7 +111,10 @@ def heading_logs(logs: list[CompassLog], dt: float, seed: int, north: str) -> li
     for log in logs:
         t0 = log.start_time
         readings = [
-            {"time": (t0 + timedelta(seconds=(t + 0.5) * dt)).isoformat(), "deg": float((45.0 * o + rng.normal(0, 10)) % 360)}
+            {
+                "time": (t0 + timedelta(seconds=(t + 0.5) * dt)).isoformat(),
+                "deg": float((45.0 * o + rng.normal(0, 10)) % 360),
+            }
             for t, o in enumerate(log.observations.tolist())
             if o < 8
         ]
@@ -210,6 +223,45 @@ def large_grid(spec: str, steps: int, calls: int, seed: int, old: Any | None) ->
     return out
 
 
+def member_case(
+    args: argparse.Namespace,
+    chain: Any,
+    hmm: CompassHMM,
+    groups: Groups,
+    logs: list[CompassLog],
+    base: dict[str, float],
+) -> dict[str, Any]:
+    """The ``--members`` case: timings over the logs and the traced peak of one call."""
+    from driftloc.members import Perturbation, perturbed_members_of_chain
+    from driftloc.members.localize import MemberModel, localize_members
+
+    members = perturbed_members_of_chain(chain, args.members, Perturbation(0.1, 35.0), seed=args.seed)
+    model = MemberModel.of(members, first=hmm, switch=args.member_switch)
+
+    def run(log: CompassLog) -> Any:
+        return localize_members(model, log, groups=groups)
+
+    for log in logs[:2]:  # the members' structures, as a service keeps them
+        run(log)
+    res = timed({"members": run}, logs, args.member_calls)["members"]
+    peaks = []
+    for fn in (run, lambda log: localize(hmm, log, groups=groups)):
+        tracemalloc.start()
+        fn(logs[0])
+        peaks.append(tracemalloc.get_traced_memory()[1] / 2**20)
+        tracemalloc.stop()
+    return {
+        "k": args.members,
+        "switch": args.member_switch,
+        "calls": args.member_calls,
+        "members_ms": round(res["median_ms"], 2),
+        "members_cpu_ms": round(res["cpu_ms"], 2),
+        "cpu_ratio_per_member": round(res["cpu_ms"] / (args.members * base["cpu_ms"]), 2),
+        "peak_mib": round(peaks[0], 1),
+        "localize_peak_mib": round(peaks[1], 1),
+    }
+
+
 def _start(grid: Any, log: CompassLog) -> np.ndarray:
     """The deterministic start distribution of a log's start fix."""
     return start_distribution(grid, log.start.lon, log.start.lat)
@@ -229,6 +281,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--large", metavar="NYxNX", default=None, help="also a large double-gyre grid, e.g. 250x400")
     ap.add_argument("--large-calls", type=int, default=6, help="calls per case on the large grid (default 6)")
+    ap.add_argument("--members", type=int, default=0, metavar="K", help="also localize over K members")
+    ap.add_argument(
+        "--member-switch", type=float, default=None, metavar="P", help="switching member (default: persistent)"
+    )
+    ap.add_argument("--member-calls", type=int, default=20, help="calls of the members case (default 20)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     calls = args.calls or (50 if args.quick else 200)
@@ -275,6 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     rate1 = threaded(run_default, logs, calls, 1)
     rate2 = threaded(run_default, logs, calls, 2)
     large = None if args.large is None else large_grid(args.large, args.steps, args.large_calls, args.seed, old)
+    members = None if args.members < 2 else member_case(args, chain, hmm, groups, logs, results["localize"])
     load_after = os.getloadavg()
 
     print(
@@ -333,6 +391,15 @@ def main(argv: list[str] | None = None) -> int:
         out["cpu_ratio_vs_against"] = round(results["against"]["cpu_ms"] / base_cpu, 2)
     if large is not None:
         out["large"] = large
+    if members is not None:
+        kind = "persistent" if members["switch"] is None else f"switch {members['switch']:g}"
+        print(
+            f"members: K = {members['k']} ({kind}): "
+            f"{members['members_ms']:.1f} ms ({members['members_cpu_ms']:.1f} CPU ms) per log, "
+            f"{members['cpu_ratio_per_member']:.2f} x K x the default's CPU; traced peak {members['peak_mib']:.1f} MiB "
+            f"against {members['localize_peak_mib']:.1f} MiB for one member"
+        )
+        out["members"] = members
     print(json.dumps(out))
     return 0
 
