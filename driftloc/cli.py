@@ -168,7 +168,13 @@ def cmd_localize(args: argparse.Namespace) -> int:
     log = load_log(args.log)
     q = args.q if args.q is not None else (model.meta.compass_q if model.meta.compass_q is not None else 0.8)
     hmm = CompassHMM(model.chain, Emission(kind=args.emission, q=q))
-    track = localize(hmm, log, options, groups=model.groups)
+    if model.members is not None and model.members.k > 1:
+        from driftloc.members.localize import MemberModel, localize_members
+
+        members = MemberModel.of(model.members, first=hmm, switch=args.member_switch)
+        track = localize_members(members, log, options, groups=model.groups)
+    else:
+        track = localize(hmm, log, options, groups=model.groups)
     for warning in track.warnings:  # the validity warning is one of them
         _eprint(f"warning: {warning}")
     if args.out and _is_netcdf(args.out):
@@ -393,6 +399,14 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["hold", "refuse"],
         help="a log running past the time the model covers: hold the last matrix and say so in the track "
         "(default), or refuse it",
+    )
+    lo.add_argument(
+        "--member-switch",
+        type=float,
+        default=None,
+        metavar="P",
+        help="a model with members (build --members): the probability per step that the member is drawn afresh "
+        "(default: the member persists over the log)",
     )
     lo.set_defaults(func=cmd_localize)
 

@@ -16,6 +16,7 @@ from driftloc.errors import ModelError
 from driftloc.fields import two_sinks
 from driftloc.members import Perturbation, perturbed_members_of_chain
 from driftloc.model import load_model, make_model, save_model
+from driftloc.simulate import simulate_chain
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +51,7 @@ def test_a_model_without_members_loads_as_before(tiny_chain, tmp_path: Path) -> 
     assert "members" not in json.loads((saved.path / "model.json").read_text())
 
 
+@pytest.mark.slow
 def test_build_command_writes_members(wcofs_path: Path, tmp_path: Path) -> None:
     out = tmp_path / "m"
     done = subprocess.run(
@@ -64,6 +66,18 @@ def test_build_command_writes_members(wcofs_path: Path, tmp_path: Path) -> None:
     du = model.members.chains[2].u[0] - model.chain.u[0]
     dv = model.members.chains[2].v[0] - model.chain.v[0]
     assert np.sqrt(np.mean(du**2 + dv**2)) == pytest.approx(0.1, rel=0.05)  # over the cells, not the littoral band
+    inner = np.flatnonzero(model.groups.exit_time > 1e6)  # the recirculating interior: stays for the log
+    drifter = simulate_chain(model.members.chains[1], int(inner[inner.size // 2]), 6, np.random.default_rng(0))
+    log_path = tmp_path / "log.json"
+    log_path.write_text(drifter.to_log("members-log", end=True).model_dump_json())
+    for extra in (["--member-switch", "0.1"],):
+        run = subprocess.run(
+            [sys.executable, "-m", "driftloc.cli", "localize", "--model", str(out), "--log", str(log_path), *extra],
+            capture_output=True, text=True, check=False,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        props = json.loads(run.stdout)["properties"]
+        assert len(props["members"]["weights"]) == 3 and props["members"]["switch"] == (0.1 if extra else None)
     bad = subprocess.run(
         [sys.executable, "-m", "driftloc.cli", "build", "--roms", str(wcofs_path), "--members", "3", "--out",
          str(tmp_path / "x")],
