@@ -403,10 +403,10 @@ def build_parser() -> argparse.ArgumentParser:
     lo.add_argument(
         "--member-switch",
         type=float,
-        default=None,
+        default=0.05,
         metavar="P",
         help="a model with members (build --members): the probability per step that the member is drawn afresh "
-        "(default: the member persists over the log)",
+        "(default 0.05, what the evaluation found best; 0: the member persists over the log)",
     )
     lo.set_defaults(func=cmd_localize)
 

@@ -39,8 +39,8 @@ class MemberModel:
         hmms: one :class:`~driftloc.hmm.CompassHMM` per member (the same emission).
         prior: ``(K,)`` float64 prior probability of each member.
         labels: a name per member.
-        switch: probability per step that the member is drawn afresh (``None``: persistent,
-            the mixture).
+        switch: probability per step that the member is drawn afresh (``None`` or 0:
+            persistent, the mixture).
     """
 
     hmms: tuple[CompassHMM, ...]
@@ -81,7 +81,7 @@ def member_posterior(
         for h in model.hmms
     ]
     n = model.hmms[0].n
-    if model.switch is None:
+    if not model.switch:  # None or 0: the persistent member, the same model as the block chain at s = 0
         return mixture_posterior(inputs, model.prior, n, start_record=record, level=options.level)
     return switching_posterior(inputs, model.prior, n, model.switch, start_record=record, level=options.level)
 

@@ -70,14 +70,14 @@ def test_build_command_writes_members(wcofs_path: Path, tmp_path: Path) -> None:
     drifter = simulate_chain(model.members.chains[1], int(inner[inner.size // 2]), 6, np.random.default_rng(0))
     log_path = tmp_path / "log.json"
     log_path.write_text(drifter.to_log("members-log", end=True).model_dump_json())
-    for extra in (["--member-switch", "0.1"],):
+    for extra in ([],):  # the default: a member switching with p = 0.05 per step
         run = subprocess.run(
             [sys.executable, "-m", "driftloc.cli", "localize", "--model", str(out), "--log", str(log_path), *extra],
             capture_output=True, text=True, check=False,
         )  # fmt: skip
         assert run.returncode == 0, run.stderr
         props = json.loads(run.stdout)["properties"]
-        assert len(props["members"]["weights"]) == 3 and props["members"]["switch"] == (0.1 if extra else None)
+        assert len(props["members"]["weights"]) == 3 and props["members"]["switch"] == 0.05
     bad = subprocess.run(
         [sys.executable, "-m", "driftloc.cli", "build", "--roms", str(wcofs_path), "--members", "3", "--out",
          str(tmp_path / "x")],
