@@ -22,7 +22,7 @@ import numpy as np
 from driftloc.evaluation import run_evaluation
 from driftloc.evaluation.config import EvaluationConfig
 from driftloc.evaluation.methods.members import MemberSpec, member_methods
-from driftloc.evaluation.stats import coverage_interval
+from driftloc.evaluation.stats import bootstrap_interval, coverage_interval
 
 BASE = ("hmm", "hmm_end", "hmm_mean", "hmm_end_mean", "dead_reckoning", "dead_reckoning_end", "particle_filter")
 
@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--variants", nargs="+", type=parse_variant, default=[parse_variant("33:0.1:35")])
     ap.add_argument("--model", default=None, help="saved model directory (default: build the sample's)")
+    ap.add_argument("--csv", default=None, help="also write the runs' CSV here")
     args = ap.parse_args(argv)
 
     from driftloc.build import build_model
@@ -84,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
         model, config=cfg, plugins=plugins, truth_layer=read_layer(sample_path()), progress=False, examples=False
     )
     print(f"{args.runs} drifters per length {cfg.steps}, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    if args.csv:
+        Path(args.csv).write_text(rep.to_csv())
     print(f"\nrun: {args.runs} drifters per length at {', '.join(map(str, cfg.steps))} steps, seed {args.seed}\n")
     for s in truths:
         print(f"\n**{s}**\n")
@@ -110,6 +113,19 @@ def main(argv: list[str] | None = None) -> int:
             end = "dead_reckoning_end" if m == "dead_reckoning" else None
             per_end = f"{np.median(rep.errors(s, 'length', None, end, 'mean_km')):.1f}" if end else "-"
             print(f"| {lab} | - | - | {fin:.1f} | {per:.1f} | {per_end} |")
+        print(
+            "\npaired final error of the posterior mean minus the baseline's, median [90 % bootstrap interval], km:\n"
+        )
+        pf = rep.errors(s, "length", None, "particle_filter", "final_km")
+        dr = rep.errors(s, "length", None, "dead_reckoning", "final_km")
+        for mean, label in [("hmm_mean", "single chain")] + [(f"{prefix(v)}_mean", prefix(v)) for v in args.variants]:
+            a = rep.errors(s, "length", None, mean, "final_km")
+            parts = []
+            for b, name in ((pf, "particle filter"), (dr / 2, "half of dead reckoning")):
+                d = a - b
+                lo, hi = bootstrap_interval(d)
+                parts.append(f"{name} {np.median(d):+.1f} [{lo:+.1f}, {hi:+.1f}]")
+            print(f"* {label}: " + "; ".join(parts))
     return 0
 
 
