@@ -108,8 +108,7 @@ def build_model(
     elif not time_varying and time is None:
         layer = layer.select_record(0)
     stage(f"grid {layer.shape[0]}x{layer.shape[1]}, {layer.n_records} record(s) from {layer.times[0]}")
-    chain = build_chain(
-        layer,
+    settings = dict(
         dt=dt,
         r=r,
         rule=rule,
@@ -120,28 +119,12 @@ def build_model(
         integrator=integrator,
         edges=edges,
         validity_s=validity_s,
-        progress=(lambda done, total: stage(f"transition matrix {done}/{total}")),
     )
+    chain = build_chain(layer, **settings, progress=(lambda done, total: stage(f"transition matrix {done}/{total}")))
     ensemble = None
     if members > 1:
         assert perturb is not None
-        ensemble = perturbed_members(
-            layer,
-            members,
-            perturb,
-            seed=member_seed,
-            base=chain,
-            dt=dt,
-            r=r,
-            rule=rule,
-            boundary=boundary,
-            samples=samples,
-            littoral=littoral,
-            time_varying=time_varying,
-            integrator=integrator,
-            edges=edges,
-            validity_s=validity_s,
-        )
+        ensemble = perturbed_members(layer, members, perturb, seed=member_seed, base=chain, **settings)
         stage(
             f"{members} members: the forecast and {members - 1} perturbed by {perturb.amplitude:g} m/s at "
             f"{perturb.length_km:g} km"

@@ -21,7 +21,7 @@ from driftloc.hmm import surfacing
 from driftloc.hmm.credible import cell_areas_km2
 from driftloc.hmm.emission import Emission
 from driftloc.hmm.fixes import check_depth, record_for_time
-from driftloc.hmm.localization import decode, fix_weights, summarise
+from driftloc.hmm.localization import DEFAULT_OPTIONS, decode, fix_weights, summarise
 from driftloc.hmm.options import LocalizeOptions
 from driftloc.hmm.structures import CompassHMM
 from driftloc.hmm.track import Credible, MemberWeights, Track
@@ -89,7 +89,7 @@ def member_posterior(
 def localize_members(
     model: MemberModel,
     log: CompassLog,
-    options: LocalizeOptions = LocalizeOptions(),  # noqa: B008 - frozen
+    options: LocalizeOptions = DEFAULT_OPTIONS,
     *,
     groups: Groups | None = None,
     metastable: Metastable | None = None,

@@ -19,7 +19,8 @@ import numpy as np
 
 from driftloc.evaluation.methods.base import Estimate, Estimator, LastLog, Method, MethodContext, log_fixes
 from driftloc.evaluation.methods.posterior import COVERAGE_LEVEL
-from driftloc.hmm import CompassHMM, viterbi
+from driftloc.evaluation.methods.viterbi import viterbi_track
+from driftloc.hmm import CompassHMM
 from driftloc.log import CompassLog
 from driftloc.members import Members, Perturbation, perturbed_members_of_chain
 from driftloc.members.mixture import MemberPosterior, member_input, mixture_posterior
@@ -105,20 +106,8 @@ def _viterbi_estimator(shared: _Shared, ctx: MethodContext, use_end: bool) -> Es
     def estimate(log: CompassLog, rng: np.random.Generator) -> Estimate:
         post = shared.posterior(ctx, log, use_end)
         _, hmms = shared.members(ctx)
-        hmm = hmms[post.best]
-        wo, h = hmm.with_outside() if hmm.chain.leaks else (None, hmm)
         pi, end = log_fixes(ctx, log, "deterministic", use_end)
-        if wo is not None:
-            pi = wo.embed(pi / pi.sum(), 0.0)
-            end = None if end is None else wo.embed(end, -np.inf)
-        path = viterbi(h, log.observations, pi, end_log=end, start_record=ctx.config.start_record).path
-        states = h.chain.grid
-        return Estimate(
-            lon=states.lon[path].astype(np.float64),
-            lat=states.lat[path].astype(np.float64),
-            x=states.x[path].astype(np.float64),
-            y=states.y[path].astype(np.float64),
-        )
+        return viterbi_track(hmms[post.best], log, pi, end, ctx.config.start_record)
 
     return estimate
 

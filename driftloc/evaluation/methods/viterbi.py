@@ -13,9 +13,10 @@ it crossed the edge.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from driftloc.evaluation.methods.base import Estimate, Estimator, Method, MethodContext, log_fixes
-from driftloc.hmm import viterbi
+from driftloc.hmm import CompassHMM, viterbi
 from driftloc.log import CompassLog
 
 
@@ -25,24 +26,31 @@ def viterbi_estimator(ctx: MethodContext, start: str, use_end: bool) -> Estimato
     cfg = ctx.config
     ring = cfg.ring if start == "neighbourhood" else None
 
-    # an open chain: the HMM with its "left the domain" state, as localize() decodes it
-    wo, hmm = ctx.hmm.with_outside() if ctx.chain.leaks else (None, ctx.hmm)
-    states = hmm.chain.grid
-
     def estimate(log: CompassLog, rng: np.random.Generator) -> Estimate:
         pi, end = log_fixes(ctx, log, start, use_end, ring=ring)
-        if wo is not None:
-            pi = wo.embed(pi / pi.sum(), 0.0)
-            end = None if end is None else wo.embed(end, -np.inf)
-        path = viterbi(hmm, log.observations, pi, end_log=end, start_record=cfg.start_record).path
-        return Estimate(
-            lon=states.lon[path].astype(np.float64),
-            lat=states.lat[path].astype(np.float64),
-            x=states.x[path].astype(np.float64),
-            y=states.y[path].astype(np.float64),
-        )
+        return viterbi_track(ctx.hmm, log, pi, end, cfg.start_record)
 
     return estimate
+
+
+def viterbi_track(
+    hmm: CompassHMM, log: CompassLog, pi: NDArray[np.float64], end: NDArray[np.float64] | None, start_record: int
+) -> Estimate:
+    """The Viterbi path of ``log`` on ``hmm`` from the ``(N,)`` start distribution and end-fix
+    log-weights (``None``: no end fix); an open chain is decoded with its "left the domain"
+    state, as localize() decodes it, and a path that leaves is placed where it crossed the edge."""
+    wo, model = hmm.with_outside() if hmm.chain.leaks else (None, hmm)
+    if wo is not None:
+        pi = wo.embed(pi / pi.sum(), 0.0)
+        end = None if end is None else wo.embed(end, -np.inf)
+    path = viterbi(model, log.observations, pi, end_log=end, start_record=start_record).path
+    states = model.chain.grid
+    return Estimate(
+        lon=states.lon[path].astype(np.float64),
+        lat=states.lat[path].astype(np.float64),
+        x=states.x[path].astype(np.float64),
+        y=states.y[path].astype(np.float64),
+    )
 
 
 HMM = Method(
