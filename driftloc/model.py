@@ -115,6 +115,9 @@ class ModelMeta:
     #: what ``driftloc calibrate`` fitted and measured (grid, logs, likelihood and error gain on
     #: the held-back logs, the model it came from); ``None``: not calibrated
     calibration: dict[str, Any] | None = None
+    #: how the forecast was read (:mod:`driftloc.readers`): ``reader``, ``reader_reason``,
+    #: ``velocity`` (the variables), ``grid``, ``member`` ...; ``None``: not recorded
+    forecast: dict[str, str] | None = None
 
     def covers(self, lon: float, lat: float) -> bool:
         """Whether (lon, lat) in degrees lies in the model's bounding box."""
@@ -173,6 +176,7 @@ def make_model(
     source_records: int | None = None,
     compass_q: float | None = None,
     calibration: dict[str, Any] | None = None,
+    forecast: dict[str, str] | None = None,
     members: Members | None = None,
 ) -> Model:
     """Analyse ``chain`` (classes unless ``groups`` is given, metastable regions unless
@@ -180,8 +184,9 @@ def make_model(
 
     ``time_sampling`` and ``time_mean_window`` describe the records behind a frozen chain
     (see :class:`ModelMeta`); ``frozen_time`` is the chain's record time when it has one matrix.
-    ``compass_q`` and ``calibration`` record a ``driftloc calibrate`` fit. ``members``: the
-    forecast-error members (:mod:`driftloc.members`), member 0 being ``chain``.
+    ``compass_q`` and ``calibration`` record a ``driftloc calibrate`` fit; ``forecast`` how the
+    forecast was read (reader and variables); ``members`` the forecast-error members
+    (:mod:`driftloc.members`), member 0 being ``chain``.
 
     The valid window is the time the chain covers (:attr:`Chain.covers`): its steps for a
     time-varying chain, the record time plus the build's ``validity_s`` for a frozen one (the
@@ -232,6 +237,7 @@ def make_model(
         source_records=source_records,
         compass_q=None if compass_q is None else float(compass_q),
         calibration=calibration,
+        forecast=None if forecast is None else {str(k): str(v) for k, v in forecast.items()},
         created=datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
     )
     if members is not None and members.chains[0] is not chain:
