@@ -55,6 +55,9 @@ def cmd_build(args: argparse.Namespace) -> int:
         out=args.out,
         name=args.name,
         log=_eprint,
+        members=args.members,
+        perturb=args.perturb,
+        member_seed=args.member_seed,
         reader=args.reader,
         grid=args.grid,
         time_origin=args.time_origin,
@@ -63,6 +66,8 @@ def cmd_build(args: argparse.Namespace) -> int:
     out = {"path": str(model.path), "checksum": model.checksum, **model.groups.summary()}
     if model.metastable is not None:
         out["metastable"] = model.metastable.summary()
+    if model.members is not None:
+        out["members"] = model.members.summary()
     print(json.dumps(out, indent=None if args.json else 2))
     return 0
 
@@ -233,7 +238,13 @@ def _localize_log(args: argparse.Namespace, model, options, log_path: str, out: 
     log = load_log(log_path)
     q = args.q if args.q is not None else (model.meta.compass_q if model.meta.compass_q is not None else 0.8)
     hmm = CompassHMM(model.chain, Emission(kind=args.emission, q=q))
-    track = localize(hmm, log, options, groups=model.groups)
+    if model.members is not None and model.members.k > 1:
+        from driftloc.members.localize import MemberModel, localize_members
+
+        members = MemberModel.of(model.members, first=hmm, switch=args.member_switch)
+        track = localize_members(members, log, options, groups=model.groups)
+    else:
+        track = localize(hmm, log, options, groups=model.groups)
     for warning in track.warnings:  # the validity warning is one of them
         _eprint(f"warning: {warning}")
     if out and _is_netcdf(out):
@@ -293,6 +304,20 @@ class _Parser(argparse.ArgumentParser):
         if self.hint and "--roms" in message:
             message = f"{message}; {self.hint}"
         super().error(message)
+
+
+def _perturbation(text: str):  # noqa: ANN202 - driftloc.members.Perturbation, imported lazily
+    from driftloc.members import Perturbation
+
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError("two numbers")
+        return Perturbation(float(parts[0]), float(parts[1]))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(
+            f"--perturb wants AMPLITUDE_M_S,LENGTH_KM (e.g. 0.1,35), got {text!r}: {exc}"
+        ) from exc
 
 
 def _forecast_options(b: argparse.ArgumentParser) -> None:
@@ -405,6 +430,22 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         help="hours a frozen model's record (or time mean) stands for: the end of its valid window (default 24); "
         "a time-varying model covers exactly its steps",
     )
+    b.add_argument(
+        "--members",
+        type=int,
+        default=1,
+        metavar="K",
+        help="forecast-error members: the forecast's chain and K - 1 chains of perturbed currents (default 1: none)",
+    )
+    b.add_argument(
+        "--perturb",
+        type=_perturbation,
+        default=None,
+        metavar="AMP,LENGTH_KM",
+        help="the members' perturbation: rms speed in m/s and length scale in km of a smooth divergence-free "
+        "random current (e.g. 0.1,35); required with --members",
+    )
+    b.add_argument("--member-seed", type=int, default=0, help="seed of the members' perturbations (default 0)")
     _forecast_options(b)
     b.add_argument("--name", default=None, help="model name (default: from the file name and depth)")
     b.add_argument("--out", required=True, help="output model directory")
@@ -482,6 +523,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         choices=["hold", "refuse"],
         help="a log running past the time the model covers: hold the last matrix and say so in the track "
         "(default), or refuse it",
+    )
+    lo.add_argument(
+        "--member-switch",
+        type=float,
+        default=0.05,
+        metavar="P",
+        help="a model with members (build --members): the probability per step that the member is drawn afresh "
+        "(default 0.05, what the evaluation found best; 0: the member persists over the log)",
     )
     lo.set_defaults(func=cmd_localize)
 
