@@ -48,7 +48,8 @@ _SCIENCE = (_CORE, "driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftl
 #: package, or a module listed here on its own (the service's top-level layers, driftloc.demo).
 ALLOWED: dict[str, tuple[str, ...]] = {
     # the science core
-    _CORE: ("driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftloc.readers", "driftloc.roms"),
+    _CORE: ("driftloc.analysis", "driftloc.flow", "driftloc.hmm", "driftloc.members", "driftloc.readers",
+            "driftloc.roms"),
     "driftloc.analysis": (_CORE,),
     "driftloc.flow": (_CORE,),
     "driftloc.roms": (_CORE,),
@@ -57,10 +58,11 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "driftloc.hmm.kernels": ("driftloc.hmm",),
     "driftloc.calibration": (_CORE, "driftloc.hmm", "driftloc.readers"),
     "driftloc.predict": (_CORE, "driftloc.analysis", "driftloc.hmm"),  # forward prediction
+    "driftloc.members": (_CORE, "driftloc.analysis", "driftloc.hmm"),  # forecast-member chains
     # the evaluation, above the core; only the command line (demo) uses it
     "driftloc.evaluation": (*_SCIENCE, "driftloc.calibration", "driftloc.evaluation.methods",
                             "driftloc.evaluation.report", "driftloc.evaluation.truth", "driftloc.predict"),
-    "driftloc.evaluation.methods": (_CORE, "driftloc.evaluation", "driftloc.flow", "driftloc.hmm"),
+    "driftloc.evaluation.methods": (_CORE, "driftloc.evaluation", "driftloc.flow", "driftloc.hmm", "driftloc.members"),
     "driftloc.evaluation.truth": (_CORE, "driftloc.evaluation", "driftloc.flow", "driftloc.hmm"),
     "driftloc.evaluation.report": ("driftloc.evaluation",),
     "driftloc.demo": (*_SCIENCE, "driftloc.evaluation", "driftloc.evaluation.methods", "driftloc.evaluation.truth"),
