@@ -18,8 +18,9 @@ from collections import OrderedDict
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.access import Principal
-from service.errors import TooManyUploads, problem_for
+from service.errors import TooManyUploads
 from service.ingest.dropped import DROPPED
+from service.problems import problem_for
 from service.storage.rejected import rejected_path, store_rejected
 from service.storage.tables import KeyRole
 
