@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
+from driftloc.calibration import calibrate_logs, log_likelihood, split_logs
 from driftloc.cellmap import build_chain
 from driftloc.cli import build_parser, main
 from driftloc.compass import move_direction
-from driftloc.evaluation.calibrate import calibrate_logs, log_likelihood, split_logs
 from driftloc.fields import two_sinks
 from driftloc.hmm import Emission
 from driftloc.model import load_model, make_model, save_model
@@ -101,7 +101,7 @@ def test_cli_writes_a_new_model_version_with_the_fit(fleet, tmp_path, monkeypatc
     # modules are imported first: driftloc.build binds read_layer when imported, and would keep
     # the stand-in for every later test
     build_parser()
-    monkeypatch.setattr("driftloc.roms.read_layer", lambda *a, **k: layer)
+    monkeypatch.setattr("driftloc.readers.read_layer", lambda *a, **k: layer)  # what calibrate_model reads with
     rc = main(
         [
             "calibrate",

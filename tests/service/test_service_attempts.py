@@ -12,9 +12,10 @@ import pytest
 from sqlalchemy import select
 
 import service.ingest.pipeline as pipeline
-from service.errors import ProcessingFailed, StoredProblem, WorkOverBudget
+from service.errors import ProcessingFailed, WorkOverBudget
 from service.ingest.pipeline import ingest_log
 from service.ingest.recovery import recover
+from service.problems import StoredProblem
 from service.storage.tables import Log, LogStatus, TrackRecord
 
 
@@ -35,11 +36,11 @@ def test_a_log_whose_processing_keeps_failing_is_tried_a_bounded_number_of_times
     calls = []
     real = pipeline.localize
 
-    def crashing(hmm, compass_log, **kw):
+    def crashing(hmm, compass_log, *args, **kw):
         if compass_log.log_id == "crashing":
             calls.append(1)
             raise RuntimeError("a bug in the localization")
-        return real(hmm, compass_log, **kw)
+        return real(hmm, compass_log, *args, **kw)
 
     monkeypatch.setattr(pipeline, "localize", crashing)
     if how == "dies":  # killed mid-way: nobody gives the lease back, it expires

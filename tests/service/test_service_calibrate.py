@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
-from driftloc.evaluation.calibrate_cli import calibrate_model
+from driftloc.calibration import calibrate_model
 from driftloc.hmm import Emission
 from driftloc.log import CompassLog
 from driftloc.model import load_model
@@ -22,8 +22,7 @@ from driftloc.simulate import simulate_chain
 from service.api.app import create_app
 from service.cli.main import main
 from service.jobs import calibrate
-from service.jobs.queue import get_job
-from service.jobs.queue import QueueOptions
+from service.jobs.queue import QueueOptions, get_job
 from service.jobs.worker import Worker
 from service.storage.keys import create_key
 from service.storage.tables import ModelRecord, ModelStatus

@@ -16,8 +16,9 @@ from hypothesis import strategies as st
 
 from driftloc.compass import SYMBOLS
 from driftloc.log import CompassLog
-from service.errors import InvalidRequest, problem_for
+from service.errors import InvalidRequest
 from service.ingest.parse import parse_upload
+from service.problems import problem_for
 from tests.support.hypothesis_profiles import examples
 
 EXAMPLES = int(os.environ.get("DRIFTLOC_FUZZ_EXAMPLES", examples(300)))

@@ -28,8 +28,8 @@ def list_drifters(
     """The fleet with each drifter's last known position, region and time, and whether it is
     overdue."""
     grace = services.settings.overdue_grace_s
-    items, nxt = stored.list_drifters(session, limit=limit, cursor=cursor, grace_s=grace)
-    return page(request, response, items, nxt)
+    rows, nxt = stored.list_drifters(session, limit=limit, cursor=cursor)
+    return page(request, response, [DrifterOut.from_row(r, grace) for r in rows], nxt)
 
 
 @router.get(
