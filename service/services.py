@@ -162,9 +162,11 @@ class Services:
             try:
                 return await anyio.to_thread.run_sync(attempt, limiter=self.limiter)
             except LogInProgress:
-                if anyio.current_time() + delay > deadline:
+                left = deadline - anyio.current_time()
+                if left <= 0:
                     raise
-            await anyio.sleep(delay)
+            # the last pause is cut to the deadline, so the wait lasts the whole inflight_wait_s
+            await anyio.sleep(min(delay, left))
             delay = min(2 * delay, LOOK_AGAIN_MAX_S)
 
     def reprocess_rejected(self, rejected_id: int) -> IngestResult:
