@@ -116,7 +116,9 @@ def get_prediction(
     )
 
 
-@router.patch("/drifters/{drifter_id}", response_model=DrifterOut, responses=problem_responses(404, 422))
+@router.patch(
+    "/drifters/{drifter_id}", response_model=DrifterOut, responses=problem_responses(400, 404, 413, 422)
+)
 def update_drifter(
     drifter_id: DrifterIdPath, body: DrifterUpdate, session: SessionDep, services: ServicesDep
 ) -> DrifterOut:
