@@ -13,17 +13,12 @@ What differs from native ROMS, and how it is made ROMS's before the ROMS reader 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
 
 import numpy as np
 import xarray as xr
-from numpy.typing import NDArray
 
 from driftloc.errors import RomsError
-from driftloc.layer import Layer
-from driftloc.readers.base import Scan
-from driftloc.roms.reader import read_records
-from driftloc.roms.series import ROMS_LAYOUT
+from driftloc.readers.roms import RomsReader
 
 #: the grid file holds these when the history file does not
 GRID_VARIABLES = ("lon_rho", "lat_rho", "mask_rho")
@@ -31,8 +26,9 @@ GRID_VARIABLES = ("lon_rho", "lat_rho", "mask_rho")
 _SURFACE_S = -0.1
 
 
-class CrocoReader:
-    """CROCO: ROMS's C-grid with ``Cs_rho``, ``scrum_time``, global ``hc``/``Vtransform``."""
+class CrocoReader(RomsReader):
+    """CROCO: ROMS's C-grid with ``Cs_rho``, ``scrum_time``, global ``hc``/``Vtransform``; once
+    prepared, scanned and read as ROMS (:class:`~driftloc.readers.roms.RomsReader`)."""
 
     name = "croco"
     description = "CROCO history/average files (ROMS C-grid, scrum_time, Cs_rho; --grid, --time-origin)"
@@ -73,14 +69,6 @@ class CrocoReader:
                 stacklevel=2,
             )
         return out
-
-    def scan(self, ds: xr.Dataset, name: str) -> Scan:
-        return ROMS_LAYOUT.scan(ds, name)
-
-    def read_records(
-        self, ds: xr.Dataset, name: str, depth: float, indices: Sequence[int], times: NDArray[np.datetime64]
-    ) -> Layer:
-        return read_records(ds, name, depth, indices, times)
 
 
 CROCO = CrocoReader()
